@@ -10,6 +10,16 @@ every value normalised (**decision**; raw values stop DQN from learning here):
 | last_actions    | n_drones (or 10 each)  | a / 9 ('scaled') or one-hot ('onehot')  |
 | remaining       | n_tasks                | / task_length, in [0, 1]                |
 | battery         | n_drones               | / B, clipped to [-1, 1]                 |
+| reach (option)  | 9 * n_drones           | steps / (N - 1), in [0, 1]              |
+
+``reach`` (``Scenario.reach_features``, an extension, off in the paper's presets): for each
+drone and each of its actions 0..8 (eight moves, clipped at the edge as the grid world
+clips them, then hover), the Chebyshev distance from the cell that action reaches to the
+nearest unfinished task, i.e. the steps still to fly (N - 1 when nothing is open). A small
+MLP on normalised coordinates has to learn "this cell equals a task cell" for itself; with
+random task cells that is most of what it must learn. The values are a function of the
+other segments, stay the same when task slots are permuted, and permute with the actions
+when the grid is mirrored.
 
 :func:`layout` describes this as data; it is written into every exported manifest and
 checked again onboard.
@@ -20,10 +30,21 @@ from functools import lru_cache
 
 import numpy as np
 
-from .grid import N_ACTIONS
+from .grid import DISPLACEMENT, N_ACTIONS
 from .scenario import Scenario
 
 ENCODER_VERSION = 1
+#: the reach segment covers actions 0..8 (execute stays where hover stays)
+REACH_ACTIONS = 9
+
+
+def reach(s: Scenario, task_xy: np.ndarray, drone_xy: np.ndarray, remaining: np.ndarray) -> np.ndarray:
+    """(..., n_drones, 9): steps from each action's landing cell to the nearest open task, / (N - 1)."""
+    span = s.grid_size - 1
+    landed = np.clip(np.asarray(drone_xy)[..., :, None, :] + DISPLACEMENT[:REACH_ACTIONS], 0, span)  # (..., K, 9, 2)
+    steps = np.abs(landed[..., None, :] - np.asarray(task_xy)[..., None, None, :, :]).max(axis=-1)  # (..., K, 9, Kt)
+    steps = np.where(np.asarray(remaining)[..., None, None, :] > 0, steps, span)
+    return steps.min(axis=-1) * (1.0 / span)
 
 
 def _action_width(s: Scenario) -> int:
@@ -41,6 +62,9 @@ def layout(s: Scenario) -> list[dict]:
         ("remaining", s.n_tasks, f"tau / {s.max_task_length}", 0.0, 1.0),
         ("battery", s.n_drones, f"B_k / {s.battery:g}, clipped", -1.0, 1.0),
     ]
+    if s.reach_features:
+        segs.append(("reach", REACH_ACTIONS * s.n_drones, f"steps to the nearest open task after actions 0..8 / {span:g}",
+                     0.0, 1.0))
     out, offset = [], 0
     for name, size, scale, low, high in segs:
         out.append({"name": name, "offset": offset, "size": size, "scale": scale, "low": low, "high": high})
@@ -73,10 +97,12 @@ def encode(s: Scenario, task_xy: np.ndarray, drone_xy: np.ndarray, last_action: 
     if not batch and out is None and s.action_encoding == "scaled":
         # one state (the onboard decision): one concatenate instead of five slice writes, ~2x faster
         inv_span = 1.0 / (s.grid_size - 1)
-        return np.concatenate((
-            np.ravel(task_xy) * inv_span, np.ravel(drone_xy) * inv_span,
-            np.asarray(last_action) * (1.0 / (N_ACTIONS - 1)), np.asarray(remaining) * (1.0 / s.max_task_length),
-            np.clip(np.asarray(battery) * (1.0 / s.battery), -1.0, 1.0))).astype(np.float32)
+        parts = (np.ravel(task_xy) * inv_span, np.ravel(drone_xy) * inv_span,
+                 np.asarray(last_action) * (1.0 / (N_ACTIONS - 1)), np.asarray(remaining) * (1.0 / s.max_task_length),
+                 np.clip(np.asarray(battery) * (1.0 / s.battery), -1.0, 1.0))
+        if s.reach_features:
+            parts += (np.ravel(reach(s, task_xy, drone_xy, remaining)),)
+        return np.concatenate(parts).astype(np.float32)
     if out is None:
         out = np.empty(batch + (obs_size(s),), dtype=np.float32)
     inv_span = 1.0 / (s.grid_size - 1)
@@ -97,4 +123,7 @@ def encode(s: Scenario, task_xy: np.ndarray, drone_xy: np.ndarray, last_action: 
     out[..., o:o + kt] = np.asarray(remaining) * (1.0 / s.max_task_length)
     o += kt
     np.clip(np.asarray(battery) * (1.0 / s.battery), -1.0, 1.0, out=out[..., o:o + k])
+    o += k
+    if s.reach_features:
+        out[..., o:o + REACH_ACTIONS * k] = reach(s, task_xy, drone_xy, remaining).reshape(batch + (REACH_ACTIONS * k,))
     return out

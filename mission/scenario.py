@@ -60,6 +60,8 @@ class Scenario:
         "flown", "Energy of a move clipped at the grid edge: 'flown' = what was actually flown (decision), 'full' = the full move (authors' code).")
     execute_needs_energy: bool = _f(True, "Execute only makes progress while the battery is above P_E + P_H (authors' code).")
     action_encoding: str = _f("scaled", "Encoder: last actions as one value a/9 ('scaled', 7K inputs) or one-hot ('onehot').")
+    reach_features: bool = _f(
+        False, "Encoder extension, not in the paper: per drone, the step distance to the nearest open task after each of its 9 non-execute actions.")
     cell_size_m: float = _f(20.0, "Edge of one grid cell in metres (physical calibration).")
     speed_mps: float = _f(10.0, "Cruise ground speed v in m/s; one step = one diagonal cell move.")
     altitude_m: float = _f(10.0, "Flight altitude above home in metres (simulated and real vehicles).")
@@ -114,7 +116,7 @@ class Scenario:
                               ("clip_energy", CLIP_ENERGY_RULES), ("action_encoding", ACTION_ENCODINGS)):
             if getattr(self, name) not in allowed:
                 fail(name, f"must be one of {', '.join(allowed)}")
-        for name in ("random_lengths", "execute_needs_energy"):
+        for name in ("random_lengths", "execute_needs_energy", "reach_features"):
             if not isinstance(getattr(self, name), bool):
                 fail(name, "must be true or false")
         for name in ("cell_size_m", "speed_mps", "altitude_m"):

@@ -139,9 +139,31 @@ def test_encoder_layout_and_bounds():
         assert obs.dtype == np.float32 and np.all(obs >= low) and np.all(obs <= high)
 
 
+def test_reach_features_count_the_steps_to_the_nearest_open_task():
+    s = presets.get("paper-random").replace(reach_features=True)
+    assert encoder.obs_size(s) == 7 * 4 + 9 * 4 and encoder.layout(s)[-1]["name"] == "reach"
+    tasks = np.array([[1, 4], [3, 1], [0, 2], [3, 3]])
+    drones = np.array([[4, 4], [0, 0], [3, 3], [0, 4]])
+    remaining = np.array([1, 2, 3, 0])              # task (3, 3) is done: it no longer attracts anyone
+    r = encoder.reach(s, tasks, drones, remaining) * 4
+    # drone 0 at the base (4, 4), 3 steps from (1, 4) and (3, 1): down, right and down-right are
+    # clipped back onto the base (3), up-right is clipped to (4, 3) (2), up-left lands on the done task (2)
+    assert r[0].tolist() == [2, 3, 2, 3, 2, 2, 2, 3, 3]
+    # drone 1 at (0, 0), 2 steps from (0, 2): down, down-left (clipped to (0, 1)) and down-right get closer
+    assert r[1].tolist() == [2, 1, 2, 2, 2, 2, 1, 1, 2]
+    # drone 2 sits on the done task: nothing here, (3, 1) is 2 steps away, 1 after moving up
+    assert r[2, 8] == 2 and r[2, 0] == 1
+    # nothing open: every value is N - 1 steps, i.e. 1 after scaling
+    assert np.all(encoder.reach(s, tasks, drones, np.zeros(4)) == 1)
+    # task slots are unordered: permuting them changes nothing
+    perm = [2, 0, 3, 1]
+    assert np.array_equal(encoder.reach(s, tasks[perm], drones, remaining[perm]) * 4, r)
+
+
 def test_one_state_encodes_exactly_as_in_a_batch():
     from mission import MissionEnv
-    for s in (presets.get("paper-fixed"), presets.get("grid-8"), presets.get("paper-fixed").replace(action_encoding="onehot")):
+    for s in (presets.get("paper-fixed"), presets.get("grid-8"), presets.get("paper-fixed").replace(action_encoding="onehot"),
+              presets.get("grid-8").replace(reach_features=True)):
         env = MissionEnv(s, num_envs=3)
         env.reset(seed=1)
         rng = np.random.default_rng(1)

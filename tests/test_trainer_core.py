@@ -184,14 +184,14 @@ def test_task_permutation_keeps_each_task_whole():
     assert len({tuple(o) for o in shuffled.reshape(-1, obs.shape[1])}) > 1
 
 
-@pytest.mark.parametrize("encoding", ["scaled", "onehot"])
-def test_mirror_augmentation_is_a_true_symmetry_of_the_world(encoding):
+@pytest.mark.parametrize("encoding, reach", [("scaled", False), ("onehot", False), ("scaled", True)])
+def test_mirror_augmentation_is_a_true_symmetry_of_the_world(encoding, reach):
     """Fly a mission and its mirror image side by side: mirroring the first one's
     transitions must give exactly the second one's observations, rewards and actions."""
     from mission import MissionEnv, Missions, sample_missions
     from trainer.dqn import TRANSPOSED
 
-    s = presets.get("paper-random").replace(action_encoding=encoding)
+    s = presets.get("paper-random").replace(action_encoding=encoding, reach_features=reach)
     m = sample_missions(s, 3, 7)
     mirrored = Missions(m.task_xy[..., ::-1].copy(), m.lengths.copy())
     a_env, b_env = MissionEnv(s, 3, autoreset=False), MissionEnv(s, 3, autoreset=False)

@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from mission import DISPLACEMENT, N_ACTIONS, MissionEnv, Scenario, layout
+from mission.encoder import REACH_ACTIONS
 from mission.grid import MOVE_FOR
 
 from .hyper import Hyper
@@ -80,6 +81,7 @@ class DQNTrainer:
         self._cells_at, self._remaining_at = segments["task_cells"], segments["remaining"]
         self._drones_at, self._actions_at = segments["drone_cells"], segments["last_actions"]
         self._actions_width = segments["remaining"] - segments["last_actions"]
+        self._reach_at = segments.get("reach")
         mode = hyper.augment if hyper.augment != "auto" else ("both" if scenario.task_cells is None else "off")
         self.augment_tasks, self.augment_mirror = mode in ("tasks", "both"), mode in ("mirror", "both")
         # one generator for exploration and replay sampling; the env has its own for missions
@@ -138,6 +140,11 @@ class DQNTrainer:
             else:
                 codes = np.rint(la[flip] * (N_ACTIONS - 1)).astype(np.int64)
                 la[flip] = TRANSPOSED[codes] / (N_ACTIONS - 1)
+            if self._reach_at is not None:
+                # one value per action 0..8 and drone: the actions map through TRANSPOSED as below
+                ra = o[..., self._reach_at:self._reach_at + REACH_ACTIONS * s.n_drones]
+                blocks = ra.reshape(ra.shape[:2] + (s.n_drones, REACH_ACTIONS))
+                blocks[flip] = blocks[flip][..., INVERSE_TRANSPOSED[:REACH_ACTIONS]]
         actions[flip] = TRANSPOSED[actions[flip]]
 
     def learn(self) -> float:
