@@ -142,7 +142,7 @@ def quality(args) -> dict:
     import dataclasses
     from trainer.run import Budget, train
 
-    s = P.get(args.scenario)
+    s = P.apply_overrides(P.get(args.scenario), args.set)
     rows = []
     for seed in range(args.seed0, args.seed0 + args.seeds):
         h = dataclasses.replace(PROFILES[args.profile], seed=seed, stop_success=args.success, stop_steps=args.steps_target,
@@ -167,7 +167,7 @@ def quality(args) -> dict:
                "random_steps": ev["baselines"]["random"]["mean_steps"]}
         rows.append(row)
         print(json.dumps(row), flush=True)
-    return {"benchmark": "quality", "scenario": args.scenario, "target_success": args.success,
+    return {"benchmark": "quality", "scenario": args.scenario, "set": args.set, "target_success": args.success,
             "target_steps": args.steps_target, "budget_s": args.budget, "profile": args.profile,
             "hyper": json.loads(args.hyper), "rows": rows}
 
@@ -185,6 +185,8 @@ def main() -> None:
     q = sub.add_parser("quality", help="wall-clock time to a greedy-evaluation target")
     q.add_argument("--scenario", default="paper-fixed", help="scenario preset")
     q.add_argument("--budget", type=float, default=120, help="seconds of training per seed")
+    q.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="change one scenario field (repeatable), as modn train --set")
     q.add_argument("--seeds", type=int, default=3, help="seeds")
     q.add_argument("--success", type=float, default=1.0, help="target greedy success rate")
     q.add_argument("--steps-target", type=float, default=9.0, help="target greedy mean steps")

@@ -12,6 +12,7 @@ import torch
 import export.parity
 from export.bundle_writer import export_bundle, export_run
 from export.onnx_graphs import load_checked_onnx, ort_session
+from mission.encoder import encode as encoder_encode
 from mission import action_table, presets
 from mission.encoder import layout, obs_size
 from modn.cli import main
@@ -204,4 +205,25 @@ def test_other_architectures_and_onehot_encoding(tmp_path, hidden):
         ref = q(torch.from_numpy(x)).numpy()
     assert np.abs(load_bundle(tmp_path / "b", drone=1).q(x) - ref[1]).max() <= 1e-5
     with pytest.raises(ValueError, match="action_encoding"):
+        load_bundle(tmp_path / "b", scenario=presets.get("tiny"))
+
+
+def test_a_reach_features_bundle_carries_its_segment_and_decides_as_trained(tmp_path):
+    """The optional encoder segment travels in the manifest; the runtime, fed by
+    mission.encoder for the bundle's scenario, decides what the trained network decides."""
+    from mission import MissionEnv
+    s = presets.get("tiny").replace(reach_features=True, name="tiny-reach")
+    q = _qnet(s, seed=4)
+    m = export_bundle(s, q, tmp_path / "b", parity_states=500)
+    assert m["parity"]["passed"] and m["encoder"]["layout"][-1]["name"] == "reach"
+    env = MissionEnv(s, num_envs=1)
+    env.reset(seed=5)
+    rt = load_bundle(tmp_path / "b", drone=0)
+    for _ in range(10):
+        obs = encoder_encode(s, env.task_xy[0], env.pos[0], env.last_action[0], env.remaining[0], env.battery[0])
+        with torch.no_grad():
+            want = int(q(torch.from_numpy(obs[None]))[0, 0].argmax())
+        assert int(rt.q(obs[None])[0].argmax()) == want
+        env.step(np.full((1, s.n_drones), want))
+    with pytest.raises(ValueError, match="reach_features"):
         load_bundle(tmp_path / "b", scenario=presets.get("tiny"))

@@ -49,6 +49,22 @@ def test_reproduce_quick_smoke(tmp_path, capsys):
     assert (out / "length-location-all.png").is_file()
     assert main(args) == 0  # a second call reuses the finished run
     assert "reusing" in capsys.readouterr().out
+    # the same directory with another scenario must not pass the old run off as the new one
+    with pytest.raises(SystemExit) as exc:
+        main(args + ["--set", "reach_features=true"])
+    assert exc.value.code == 2 and "differs in reach_features" in capsys.readouterr().err
+    assert json.loads((out / "results.json").read_text()) == doc
+
+
+def test_reproduce_applies_scenario_changes_to_every_variant(tmp_path):
+    out = tmp_path / "study"
+    assert main(["reproduce", "length-location", "--quick", "--budget", "1", "--missions", "5", "--no-progress",
+                 "--only", "paper-random", "--set", "reach_features=true", "--out", str(out)]) == 0
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["scenario_changes"] == ["reach_features=true"]
+    config = json.loads((out / "runs" / "paper-random" / "seed0" / "config.json").read_text())
+    assert config["scenario"]["reach_features"] is True
+    assert "reach_features=true" in (out / "results.md").read_text()
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -93,8 +93,20 @@ def _safe(name: str) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
 
 
+def _check_reusable(run_dir: Path, scenario: Scenario) -> None:
+    """A finished or interrupted run is reused only if it trained this very scenario."""
+    try:
+        trained = Scenario.from_dict(json.loads((run_dir / "config.json").read_text())["scenario"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"{run_dir}: cannot read the scenario of the earlier run ({exc}); move it away or use another --out")
+    if trained != scenario:
+        diff = sorted(k for k, v in scenario.to_dict().items() if trained.to_dict().get(k) != v)
+        raise ValueError(f"{run_dir} holds a run of another scenario (differs in {', '.join(diff)}); "
+                         "use another --out or move it away")
+
+
 def run_study(study: Study, out: str | os.PathLike, seeds: int, budget_s: float, eval_missions: int,
-              progress: bool = True, log=print) -> dict:
+              progress: bool = True, log=print, scenario_changes: list[str] = ()) -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -105,6 +117,8 @@ def run_study(study: Study, out: str | os.PathLike, seeds: int, budget_s: float,
             profile = "fast" if v.scenario.task_cells is not None else "wide"
             hyper = dataclasses.replace(PROFILES[profile], seed=seed, eval_missions=min(eval_missions, 100),
                                         final_eval_missions=eval_missions, **v.hyper_changes)
+            if (run_dir / "config.json").is_file():
+                _check_reusable(run_dir, v.scenario)
             if (run_dir / "eval.json").is_file():
                 log(f"[{study.name}] {v.name} seed {seed}: done before, reusing {run_dir}")
             else:
@@ -118,6 +132,7 @@ def run_study(study: Study, out: str | os.PathLike, seeds: int, budget_s: float,
             windows.append(_last_window_success(run_dir))
         rows.append(_row(v, evals, windows))
     doc = {"study": study.name, "title": study.title, "seeds": seeds, "budget_s_per_run": budget_s,
+           "scenario_changes": list(scenario_changes),
            "eval_missions": eval_missions, "profiles": {k: PROFILES[k].to_dict() for k in ("fast", "wide")}, "rows": rows}
     write_json(out / "results.json", doc)
     tmp = out / ".results.md.tmp"
@@ -159,7 +174,9 @@ def results_markdown(doc: dict) -> str:
              f"{doc['budget_s_per_run']:g} s of training per run (profile `fast` for fixed task cells, `wide` for random "
              "ones, plus the variant's change). "
              "Random play and the planner fly the same missions; failed missions count the 600-step cap. "
-             "Training-window success is the paper's own metric: the last window of training episodes, with exploration.", "",
+             "Training-window success is the paper's own metric: the last window of training episodes, with exploration."
+             + (f" Scenario changes for every variant: `{' '.join(doc['scenario_changes'])}`."
+                if doc.get("scenario_changes") else ""), "",
              "| variant | reward | learned success | learned steps | training-window success | random success | random steps | planner success | planner steps | paper's claim |",
              "|---|---|---:|---:|---:|---:|---:|---:|---:|---|"]
     for r in doc["rows"]:

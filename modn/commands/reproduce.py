@@ -17,6 +17,8 @@ def add_arguments(p) -> None:
     p.add_argument("--missions", type=int, default=None, help="held-out evaluation missions (default: 500; --quick: 100)")
     p.add_argument("--only", action="append", default=None, metavar="VARIANT",
                    help="run only this variant (repeatable), e.g. --only 'psi=10'")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="change one scenario field of every variant (repeatable), e.g. --set reach_features=true")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--out", required=True, metavar="DIR", help="directory for the runs, the results table and the plots")
 
@@ -42,7 +44,11 @@ def run(args) -> int:
         if unknown:
             raise ValueError(f"unknown variant(s) {', '.join(unknown)} of study {study.name}; variants: {', '.join(sorted(known))}")
         study = dataclasses.replace(study, variants=tuple(v for v in study.variants if v.name in args.only))
-    doc = run_study(study, args.out, seeds, budget, missions, progress=not args.no_progress)
+    if args.set:
+        from mission.presets import apply_overrides
+        study = dataclasses.replace(study, variants=tuple(
+            dataclasses.replace(v, scenario=apply_overrides(v.scenario, args.set)) for v in study.variants))
+    doc = run_study(study, args.out, seeds, budget, missions, progress=not args.no_progress, scenario_changes=args.set)
     from trainer.studies import results_markdown
 
     print(results_markdown(doc))
