@@ -48,22 +48,27 @@ def _batch(K: int, B: int, obs: int):
             torch.randn(K, B, generator=g), torch.rand(K, B, obs, generator=g), (torch.rand(K, B, generator=g) < 0.05).float())
 
 
-def stacked_step_fn(K, obs, hidden, B):
+def _autocast(precision: str):
+    return torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16")
+
+
+def stacked_step_fn(K, obs, hidden, B, precision="fp32"):
     policy, target = StackedQNet(K, obs, hidden), StackedQNet(K, obs, hidden)
     target.requires_grad_(False)
     opt = torch.optim.Adam(policy.parameters(), lr=1e-3, fused=True)
     o, a, r, o2, d = _batch(K, B, obs)
 
     def step():
-        y = double_dqn_target(policy, target, r, o2, d, 0.9)
-        loss = td_loss(policy, o, a, y)
+        with _autocast(precision):  # the trainer's learn() does exactly this
+            y = double_dqn_target(policy, target, r, o2, d, 0.9)
+            loss = td_loss(policy, o, a, y)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
     return step
 
 
-def loop_step_fn(K, obs, hidden, B):
+def loop_step_fn(K, obs, hidden, B, precision="fp32"):
     policies, targets = _loop_nets(K, obs, hidden), _loop_nets(K, obs, hidden)
     for t in targets:
         t.requires_grad_(False)
@@ -72,19 +77,20 @@ def loop_step_fn(K, obs, hidden, B):
 
     def step():
         loss = 0.0
-        for k in range(K):
-            with torch.no_grad():
-                best = policies[k](o2[k]).argmax(dim=1, keepdim=True)
-                y = r[k] + 0.9 * (1 - d[k]) * targets[k](o2[k]).gather(1, best).squeeze(1)
-            q = policies[k](o[k]).gather(1, a[k][:, None]).squeeze(1)
-            loss = loss + ((q - y) ** 2).mean()
+        with _autocast(precision):
+            for k in range(K):
+                with torch.no_grad():
+                    best = policies[k](o2[k]).argmax(dim=1, keepdim=True)
+                    y = r[k] + 0.9 * (1 - d[k]) * targets[k](o2[k]).gather(1, best).squeeze(1).float()
+                q = policies[k](o[k]).gather(1, a[k][:, None]).squeeze(1).float()
+                loss = loss + ((q - y) ** 2).mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
     return step
 
 
-def agents_step_fn(K, obs, hidden, B):
+def agents_step_fn(K, obs, hidden, B, precision="fp32"):
     """K independent DQN agents, as a per-agent implementation would run them: each with its
     own Adam and its own backward call (same math again, one more layer of Python)."""
     policies, targets = _loop_nets(K, obs, hidden), _loop_nets(K, obs, hidden)
@@ -95,11 +101,12 @@ def agents_step_fn(K, obs, hidden, B):
 
     def step():
         for k in range(K):
-            with torch.no_grad():
-                best = policies[k](o2[k]).argmax(dim=1, keepdim=True)
-                y = r[k] + 0.9 * (1 - d[k]) * targets[k](o2[k]).gather(1, best).squeeze(1)
-            q = policies[k](o[k]).gather(1, a[k][:, None]).squeeze(1)
-            loss = ((q - y) ** 2).mean()
+            with _autocast(precision):
+                with torch.no_grad():
+                    best = policies[k](o2[k]).argmax(dim=1, keepdim=True)
+                    y = r[k] + 0.9 * (1 - d[k]) * targets[k](o2[k]).gather(1, best).squeeze(1).float()
+                q = policies[k](o[k]).gather(1, a[k][:, None]).squeeze(1).float()
+                loss = ((q - y) ** 2).mean()
             opts[k].zero_grad(set_to_none=True)
             loss.backward()
             opts[k].step()
@@ -109,11 +116,11 @@ def agents_step_fn(K, obs, hidden, B):
 def throughput(args) -> dict:
     torch.set_num_threads(args.threads)
     results = []
-    for K, preset in ((4, "paper-fixed"), (26, "grid-8")):
+    for (K, preset), precision in ((c, p) for c in ((4, "paper-fixed"), (26, "grid-8")) for p in args.precision):
         obs = obs_size(presets.get(preset))
-        fns = {"stacked": stacked_step_fn(K, obs, tuple(args.hidden), args.batch),
-               "loop": loop_step_fn(K, obs, tuple(args.hidden), args.batch),
-               "agents": agents_step_fn(K, obs, tuple(args.hidden), args.batch)}
+        fns = {"stacked": stacked_step_fn(K, obs, tuple(args.hidden), args.batch, precision),
+               "loop": loop_step_fn(K, obs, tuple(args.hidden), args.batch, precision),
+               "agents": agents_step_fn(K, obs, tuple(args.hidden), args.batch, precision)}
         for fn in fns.values():
             for _ in range(5):
                 fn()  # warm-up
@@ -125,12 +132,12 @@ def throughput(args) -> dict:
                     fn()
                 rates[name].append(args.steps * K * args.batch / (time.perf_counter() - t0))
         med = {name: statistics.median(v) for name, v in rates.items()}
-        row = {"K": K, "obs": obs, "hidden": list(args.hidden), "batch": args.batch,
+        row = {"K": K, "obs": obs, "precision": precision, "hidden": list(args.hidden), "batch": args.batch,
                "stacked_samples_per_s": med["stacked"], "loop_samples_per_s": med["loop"],
                "agents_samples_per_s": med["agents"], "ratio": med["stacked"] / med["loop"],
                "ratio_vs_agents": med["stacked"] / med["agents"], "rounds": args.rounds, "steps_per_round": args.steps}
         results.append(row)
-        print(f"K={K:2d} obs={obs:3d}: stacked {med['stacked']:10.0f} samples/s   loop {med['loop']:10.0f} samples/s   "
+        print(f"K={K:2d} obs={obs:3d} {precision}: stacked {med['stacked']:10.0f} samples/s   loop {med['loop']:10.0f} samples/s   "
               f"agents {med['agents']:10.0f} samples/s   ratio {row['ratio']:.2f}x (vs agents {row['ratio_vs_agents']:.2f}x)",
               flush=True)
     return {"benchmark": "throughput", "threads": args.threads, "rows": results}
@@ -181,6 +188,8 @@ def main() -> None:
     t.add_argument("--batch", type=int, default=128, help="batch per drone")
     t.add_argument("--hidden", type=int, nargs="+", default=[64, 64], help="hidden widths")
     t.add_argument("--threads", type=int, default=1, help="torch threads")
+    t.add_argument("--precision", nargs="+", choices=("fp32", "bf16"), default=["fp32", "bf16"],
+                   help="arithmetic of the gradient steps (bf16 = autocast, as modn train --precision bf16)")
     t.add_argument("--json-out", default=None, help="also write the result to this JSON file")
     q = sub.add_parser("quality", help="wall-clock time to a greedy-evaluation target")
     q.add_argument("--scenario", default="paper-fixed", help="scenario preset")
@@ -197,6 +206,9 @@ def main() -> None:
     q.add_argument("--hyper", default="{}", help="JSON object of hyperparameter changes to the profile")
     q.add_argument("--json-out", default=None, help="also write the result to this JSON file")
     args = p.parse_args()
+    from modn.alloc import tune_malloc
+    tuned = tune_malloc()  # as `modn train` runs (modn/alloc.py): large temporaries stay mapped
+    print(f"malloc tuned: {tuned}", flush=True)
     doc = throughput(args) if args.what == "throughput" else quality(args)
     if getattr(args, "json_out", None):
         with open(args.json_out, "w") as f:

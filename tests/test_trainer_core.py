@@ -87,6 +87,26 @@ def test_double_dqn_target_on_a_hand_built_batch():
     torch.testing.assert_close(y, expected)
 
 
+def test_bf16_gradient_step_follows_the_fp32_one_and_keeps_float32_weights():
+    """precision=bf16 only lowers the matmuls: the loss, targets and weights stay float32 and
+    the step's gradients point where the fp32 step's do."""
+    s = presets.get("paper-random").replace(reach_features=True)
+    grads, losses = {}, {}
+    for precision in ("fp32", "bf16"):
+        tr = DQNTrainer(s, dataclasses.replace(PROFILES["fast"], precision=precision, num_envs=8))
+        for _ in range(80):  # fill the replay identically (acting is fp32 in both)
+            actions = tr.act(tr.obs, 1.0)
+            nxt, r, term, _, info = tr.env.step(actions)
+            tr.replay.add(tr.obs, actions, r, info["final_obs"], term)
+            tr.obs = nxt
+        tr.optimizer.step = lambda: None  # look at the gradients only
+        losses[precision] = tr.learn()
+        grads[precision] = torch.cat([p.grad.flatten() for p in tr.policy.parameters()])
+        assert all(p.dtype == torch.float32 for p in tr.policy.parameters())
+    cos = torch.nn.functional.cosine_similarity(grads["fp32"], grads["bf16"], dim=0)
+    assert cos > 0.99 and abs(losses["bf16"] - losses["fp32"]) <= 0.02 * losses["fp32"] + 1e-6
+
+
 def test_replay_ring_wraps_and_samples_per_drone():
     r = Replay(capacity=5, obs_size=2, n_drones=3)
     for step in range(7):  # 7 rows into 5 slots: rows 2..6 survive
@@ -116,7 +136,7 @@ def test_exploration_schedule_paper_profile():
 
 @pytest.mark.parametrize("change, word", [
     ({"gamma": 1.5}, "gamma"), ({"batch_size": 0}, "batch-size"), ({"eps_floor": 0.9, "eps_start": 0.5}, "eps-floor"),
-    ({"hidden": ()}, "hidden"), ({"augment": "sideways"}, "augment"), ({"stop_success": 1.0}, "stop-success"), ({"buffer_size": 10}, "buffer-size"),
+    ({"hidden": ()}, "hidden"), ({"augment": "sideways"}, "augment"), ({"precision": "fp16"}, "precision"), ({"stop_success": 1.0}, "stop-success"), ({"buffer_size": 10}, "buffer-size"),
 ])
 def test_bad_hyperparameters_are_refused_by_name(change, word):
     with pytest.raises(ValueError, match=word):

@@ -53,13 +53,13 @@ def double_dqn_target(policy: StackedQNet, target: StackedQNet, rewards: torch.T
     """
     with torch.no_grad():
         best = policy(next_obs).argmax(dim=2, keepdim=True)
-        value = target(next_obs).gather(2, best).squeeze(2)
+        value = target(next_obs).gather(2, best).squeeze(2).float()
         return rewards + gamma * (1.0 - terminated) * value
 
 
 def td_loss(policy: StackedQNet, obs: torch.Tensor, actions: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     """Sum over drones of each drone's MSE: every network gets exactly its own DQN gradient."""
-    q = policy(obs).gather(2, actions.unsqueeze(2)).squeeze(2)
+    q = policy(obs).gather(2, actions.unsqueeze(2)).squeeze(2).float()  # float32 loss under bf16 autocast too
     return ((q - y) ** 2).mean(dim=1).sum()
 
 
@@ -156,9 +156,10 @@ class DQNTrainer:
             next_obs = np.take_along_axis(next_obs, cols, axis=2)
         if self.augment_mirror:
             self._transpose(obs, next_obs, actions, self.rng.random(obs.shape[:2]) < 0.5)
-        y = double_dqn_target(self.policy, self.target, torch.from_numpy(rewards), torch.from_numpy(next_obs),
-                              torch.from_numpy(terminated), h.gamma)
-        loss = td_loss(self.policy, torch.from_numpy(obs), torch.from_numpy(actions), y)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=h.precision == "bf16"):
+            y = double_dqn_target(self.policy, self.target, torch.from_numpy(rewards), torch.from_numpy(next_obs),
+                                  torch.from_numpy(terminated), h.gamma)
+            loss = td_loss(self.policy, torch.from_numpy(obs), torch.from_numpy(actions), y)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()

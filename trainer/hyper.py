@@ -20,6 +20,7 @@ from typing import Any
 
 
 AUGMENT = ("off", "tasks", "mirror", "both", "auto")
+PRECISIONS = ("fp32", "bf16")
 
 
 def _h(default: Any, doc: str, flag: str | None = None):
@@ -44,6 +45,8 @@ class Hyper:
     eps_floor: float = _h(0.15, "exploration cut-off (lowest rate)")
     augment: str = _h("off", "symmetries applied to sampled transitions: off, tasks (shuffle the unordered task slots), "
                              "mirror (half of them mirrored across the grid diagonal), both, or auto (both when task cells are random, else off)")
+    precision: str = _h("fp32", "arithmetic of the gradient steps: fp32, or bf16 (autocast: matmuls in bfloat16; weights, "
+                                "targets, loss and Adam in float32; acting, evaluation and export stay float32)")
     hidden: tuple[int, ...] = _h((50, 50), "hidden layer widths of every drone's network, comma-separated")
     threads: int = _h(1, "torch CPU threads (small: the nets are tiny and the machine is shared)")
     window: int = _h(50, "training episodes per row of metrics.csv")
@@ -82,6 +85,8 @@ class Hyper:
             fail("eps_floor", f"must be <= eps-start ({self.eps_start})")
         if self.augment not in AUGMENT:
             fail("augment", f"must be one of {', '.join(AUGMENT)}")
+        if self.precision not in PRECISIONS:
+            fail("precision", f"must be one of {', '.join(PRECISIONS)}")
         if self.eps_decay < 0:
             fail("eps_decay", "must be >= 0")
         if not self.hidden or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in self.hidden):

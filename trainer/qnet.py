@@ -37,7 +37,7 @@ class StackedQNet(nn.Module):
         for i, (w, b) in enumerate(zip(self.weights, self.biases)):
             x = torch.baddbmm(b, x, w)
             if i < last:
-                x = torch.relu(x)
+                x = torch.relu_(x)  # in place: baddbmm's backward needs its inputs, not its output
         return x
 
     def numpy_weights(self) -> dict[str, np.ndarray]:

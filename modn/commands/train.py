@@ -9,6 +9,7 @@ totals, exactly as if it had never stopped.
 from __future__ import annotations
 
 import json
+import sys
 
 from modn.scenario_args import add_scenario_args, scenario_from_args
 
@@ -58,6 +59,10 @@ def run(args) -> int:
         if scenario is None:
             args.scenario = "paper-fixed"
             scenario = scenario_from_args(args)
+        if scenario.task_cells is None and not scenario.reach_features:
+            print(f"note: {scenario.name} has random task cells; on the paper's state the networks learn them slowly "
+                  "(docs/trainer.md, Results). --set reach_features=true adds the encoder's reach segment.",
+                  file=sys.stderr)
         summary = train(args.out, scenario, hyper_from_args(args), budget, progress=not args.no_progress)
     if args.json:
         print(json.dumps({k: v for k, v in summary.items() if k != "validations"}))
