@@ -38,13 +38,36 @@ ENCODER_VERSION = 1
 REACH_ACTIONS = 9
 
 
+@lru_cache(maxsize=64)
+def _reach_tables(s: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """(cells, 9) landing cell of actions 0..8 (clipped at the edge), and (cells + 1, cells)
+    Chebyshev steps between cells as int16, whose extra last row (N - 1 everywhere) stands
+    for a finished task."""
+    n = s.grid_size
+    xy = np.stack(np.divmod(np.arange(n * n), n), axis=-1)
+    landed = np.clip(xy[:, None, :] + DISPLACEMENT[:REACH_ACTIONS], 0, n - 1)
+    steps = np.abs(xy[:, None, :] - xy[None, :, :]).max(axis=-1)
+    steps = np.vstack([steps, np.full((1, n * n), n - 1)]).astype(np.int16)
+    return landed[..., 0] * n + landed[..., 1], steps
+
+
 def reach(s: Scenario, task_xy: np.ndarray, drone_xy: np.ndarray, remaining: np.ndarray) -> np.ndarray:
-    """(..., n_drones, 9): steps from each action's landing cell to the nearest open task, / (N - 1)."""
-    span = s.grid_size - 1
-    landed = np.clip(np.asarray(drone_xy)[..., :, None, :] + DISPLACEMENT[:REACH_ACTIONS], 0, span)  # (..., K, 9, 2)
-    steps = np.abs(landed[..., None, :] - np.asarray(task_xy)[..., None, None, :, :]).max(axis=-1)  # (..., K, 9, Kt)
-    steps = np.where(np.asarray(remaining)[..., None, None, :] > 0, steps, span)
-    return steps.min(axis=-1) * (1.0 / span)
+    """(..., n_drones, 9): steps from each action's landing cell to the nearest open task, / (N - 1).
+
+    Two table look-ups instead of a (drones x actions x tasks) distance array: the steps from
+    every cell to the nearest open task (one min over tasks per mission), then that field read
+    at each drone's nine landing cells.
+    """
+    n = s.grid_size
+    landing, steps = _reach_tables(s)
+    task_xy, drone_xy = np.asarray(task_xy), np.asarray(drone_xy)
+    batch = drone_xy.shape[:-2]
+    rows = np.where(np.asarray(remaining) > 0, task_xy[..., 0] * n + task_xy[..., 1], n * n)  # (..., Kt)
+    field = np.take(steps, rows, axis=0).min(axis=-2)                                          # (..., cells)
+    lands = np.take(landing, drone_xy[..., 0] * n + drone_xy[..., 1], axis=0)                  # (..., K, 9)
+    flat = lands.reshape(-1, lands.shape[-2] * REACH_ACTIONS)
+    out = np.take_along_axis(field.reshape(flat.shape[0], -1), flat, axis=1)
+    return out.reshape(batch + lands.shape[-2:]) * (1.0 / (n - 1))
 
 
 def _action_width(s: Scenario) -> int:

@@ -52,7 +52,10 @@ def double_dqn_target(policy: StackedQNet, target: StackedQNet, rewards: torch.T
     did not end by itself, the clock ran out.
     """
     with torch.no_grad():
-        best = policy(next_obs).argmax(dim=2, keepdim=True)
+        # the argmax in float32 even under bf16 autocast: bf16 would round near-equal
+        # Q-values into ties, which argmax breaks towards action 0
+        with torch.autocast("cpu", enabled=False):
+            best = policy(next_obs).argmax(dim=2, keepdim=True)
         value = target(next_obs).gather(2, best).squeeze(2).float()
         return rewards + gamma * (1.0 - terminated) * value
 

@@ -106,7 +106,7 @@ def _check_reusable(run_dir: Path, scenario: Scenario) -> None:
 
 
 def run_study(study: Study, out: str | os.PathLike, seeds: int, budget_s: float, eval_missions: int,
-              progress: bool = True, log=print, scenario_changes: list[str] = ()) -> dict:
+              progress: bool = True, log=print, scenario_changes: tuple[str, ...] | list[str] = ()) -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
