@@ -90,6 +90,31 @@ def test_flies_takes_off_decides_each_step_and_lands_home(tmp_path, tiny_bundle)
         assert any(r.get("phase") == "return" and "step cap" in r["reason"] for r in recs)
 
 
+def test_a_reach_features_bundle_decides_on_the_reach_segment_in_flight(tmp_path):
+    """The onboard loop encodes the optional reach segment from telemetry exactly as the
+    trainer's environment does: every logged decision's Q-values are the bundle's Q-values
+    of mission.encoder's observation of the logged state and the mission's task cells."""
+    from export.bundle_writer import export_untrained
+    from mission.encoder import encode
+
+    s = presets.get("tiny").replace(reach_features=True, name="tiny-reach")
+    export_untrained(s, tmp_path / "bundle", seed=3)
+    rts = [load_bundle(tmp_path / "bundle", drone=k) for k in range(2)]
+    summaries, truth, records = fly(tmp_path, rts)
+    assert all(sm["ok"] for sm in summaries), summaries
+    tasks = sample_missions(s, 1, 0).task_xy[0]
+    decided = 0
+    for k, recs in enumerate(records):
+        for r in recs:
+            if r.get("reason") in ("policy", "clipped") and r.get("q") is not None:
+                st = r["state"]
+                obs = encode(s, tasks, np.array(st["pos"]), np.array(st["last_action"]), np.array(st["remaining"]),
+                             np.array(st["battery"]))
+                np.testing.assert_allclose(rts[k].q(obs), r["q"], atol=1e-4)
+                decided += 1
+    assert decided >= 4
+
+
 class NaNRuntime:
     """A policy whose network breaks mid-flight (as a corrupt weight or a bit flip would)."""
 

@@ -93,3 +93,21 @@ def test_resume_with_changed_hyperparameter_is_refused(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["train", "--out", str(run), "--resume", "--episodes", "5", "--lr", "0.01", "--no-progress"])
     assert "keeps its training hyperparameters" in capsys.readouterr().err
+
+
+def test_bf16_training_with_reach_features_runs_end_to_end_and_exports(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert main(["train", "--scenario", "tiny", "--set", "reach_features=true", "--precision", "bf16",
+                 "--episodes", "10", "--out", str(run), *FAST]) == 0
+    config = json.loads((run / "config.json").read_text())
+    assert config["hyper"]["precision"] == "bf16" and config["scenario"]["reach_features"] is True
+    assert main(["export", str(run), "--out", str(tmp_path / "bundle")]) == 0
+    manifest = json.loads((tmp_path / "bundle" / "manifest.json").read_text())
+    assert manifest["encoder"]["layout"][-1]["name"] == "reach" and manifest["parity"]["passed"]
+
+
+def test_a_config_from_before_the_precision_field_reads_as_fp32():
+    from trainer.hyper import PROFILES, Hyper
+    old = PROFILES["fast"].to_dict()
+    del old["precision"]
+    assert Hyper.from_dict(old).precision == "fp32"
