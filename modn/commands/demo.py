@@ -1,7 +1,7 @@
 """The main job, end to end on one machine: train one DQN per drone, export the bundle,
 and fly it on a simulated MAVLink fleet — every number beside random play and the planner.
 
-1. train (fast profile) until the greedy policy matches the planner or the time budget ends;
+1. train (fast profile; wide for random task cells, as reproduce does) until the greedy policy matches the planner or the time budget ends;
 2. export RUN/bundle (manifest + weights + ONNX, parity checked across runtimes);
 3. fly: the fleet and one onboard process per drone on loopback, at --speed times real time.
 """
@@ -44,8 +44,9 @@ def run(args) -> int:
           f"battery {s.battery:g} units = {s.battery_wh:.1f} Wh, one step = {s.step_seconds:.2f} s; "
           f"the planner needs {planner.mean_steps:.2f} steps")
 
-    print(f"\n[1/3] training -> {out / 'run'} (at most {args.time_budget:g} s)")
-    hyper = dataclasses.replace(PROFILES["fast"], seed=args.seed, stop_success=1.0,
+    profile = "fast" if s.task_cells is not None else "wide"
+    print(f"\n[1/3] training -> {out / 'run'} ({profile} profile, at most {args.time_budget:g} s)")
+    hyper = dataclasses.replace(PROFILES[profile], seed=args.seed, stop_success=1.0,
                                 stop_steps=round(planner.mean_steps * 1.05, 2))
     summary = train(out / "run", s, hyper, Budget(time_s=args.time_budget), progress=not args.no_progress)
     if summary.get("eval") is None:
