@@ -5,13 +5,15 @@
    ``nn.Sequential`` policy/target pairs doing the same math (same shapes, same loss, one
    fused Adam over all parameters in both), K in {4, 26}. Both run side by side in one
    process, interleaved in rounds, and the medians over rounds are compared.
-   A third column runs K independent agents (own Adam, own backward each).
+   A third column runs K independent agents (own Adam, own backward each). Each of them
+   runs in fp32 and under bf16 autocast (``--precision``), as ``modn train --precision``.
 2. ``quality``: wall-clock time until a greedy evaluation on held-out missions reaches a
    target (``modn train --stop-success/--stop-steps``), per scenario, within a budget.
 
 Usage:
     .venv/bin/python benchmarks/bench_trainer.py throughput [--rounds 7] [--steps 30]
     .venv/bin/python benchmarks/bench_trainer.py quality --scenario paper-fixed --budget 120 --seeds 3
+    .venv/bin/python benchmarks/bench_trainer.py quality --scenario paper-random --set reach_features=true --profile wide
 """
 from __future__ import annotations
 
