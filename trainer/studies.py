@@ -100,7 +100,8 @@ def _check_reusable(run_dir: Path, scenario: Scenario) -> None:
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise ValueError(f"{run_dir}: cannot read the scenario of the earlier run ({exc}); move it away or use another --out")
     if trained != scenario:
-        diff = sorted(k for k, v in scenario.to_dict().items() if trained.to_dict().get(k) != v)
+        before = trained.to_dict()
+        diff = sorted(k for k, v in scenario.to_dict().items() if before.get(k) != v)
         raise ValueError(f"{run_dir} holds a run of another scenario (differs in {', '.join(diff)}); "
                          "use another --out or move it away")
 
