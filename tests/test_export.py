@@ -12,9 +12,8 @@ import torch
 import export.parity
 from export.bundle_writer import export_bundle, export_run
 from export.onnx_graphs import load_checked_onnx, ort_session
-from mission.encoder import encode as encoder_encode
 from mission import action_table, presets
-from mission.encoder import layout, obs_size
+from mission.encoder import encode as encoder_encode, layout, obs_size
 from modn.cli import main
 from onboard.bundle import sha256_file
 from onboard.runtime import load_bundle
