@@ -5,7 +5,7 @@ import pytest
 
 from mission import Action, MissionEnv, presets, sample_missions
 from mission.reference import ReferenceMission
-from helpers_mission import env_with, step1
+from support.missions import env_with, step1
 
 E, H, X = int(Action.EXECUTE), int(Action.HOVER), int(Action.UP)
 BASE5 = (4, 4)

@@ -97,7 +97,7 @@ def test_return_energy_is_the_cheapest_flight_and_never_below_the_paper_bound():
 
 @pytest.mark.parametrize("changes", [{}, {"p_forward": 0.0}, {"p_hover": 0.5, "p_forward": 6.0}])
 def test_home_actions_lead_home_at_the_return_energy(changes):
-    from helpers_mission import env_with
+    from support.missions import env_with
     s = presets.get("grid-8").replace(**changes)
     for start in [(0, 0), (3, 7), (7, 2), (5, 5), (7, 0)]:
         env = env_with(s.replace(n_drones=1, n_tasks=1), [(1, 1)], [5], positions=[start])

@@ -5,7 +5,7 @@ import pytest
 
 from mission import Action, presets
 from mission.energy import Airframe, forward_power_w, hover_power_w, induced_velocity, joules_per_unit, step_seconds
-from helpers_mission import env_with, step1
+from support.missions import env_with, step1
 
 S = presets.get("paper-fixed")
 STRAIGHT = 2.5 * math.sqrt(2) / 2 + 4 * (1 - math.sqrt(2) / 2)  # 2.9393...
