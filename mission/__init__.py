@@ -6,7 +6,8 @@ environment with both reward modes, the one state encoder, and the safety rules.
 from .grid import Action, N_ACTIONS, DISPLACEMENT, action_table
 from .scenario import Scenario
 from .missions import Missions, sample_missions
-from .env import MissionEnv, step_energy
+from .energy import step_energy
+from .env import MissionEnv
 from .encoder import encode, layout, obs_size, obs_bounds
 from .safety import action_mask
 from . import presets

@@ -3,7 +3,7 @@
 ``reset(seed)`` and ``step(actions[E, K])`` in the Gymnasium spirit. Per step, in
 this order: every drone moves (clipped at the grid edge) and pays its energy;
 executing drones then make progress in drone order k = 1..K, each taking one unit of
-the task under it while any is left (SPEC §3) — so with one unit left and two
+the task under it while any is left (docs/mission.md, "Step semantics") — so with one unit left and two
 executors, the first one gets it; finally rewards, termination and success.
 
 Autoreset rule (``autoreset=True``, the default, "same-step"): when a mission ends in
@@ -18,30 +18,12 @@ import numpy as np
 
 from . import rewards
 from .encoder import encode, obs_size
-from .grid import DISPLACEMENT, Action
+from .energy import execute_energy, step_energy
+from .grid import DISPLACEMENT, N_ACTIONS, Action
 from .missions import Missions, sample_missions
 from .scenario import Scenario
 
 _HOVER, _EXECUTE = int(Action.HOVER), int(Action.EXECUTE)
-
-
-def step_energy(s: Scenario, pos: np.ndarray, new_pos: np.ndarray, actions: np.ndarray) -> np.ndarray:
-    """Energy (units) of one step for drones going from ``pos`` to ``new_pos`` with ``actions``.
-
-    Moves cost P_F (diagonal) or P_F s + P_H (1 - s) (straight); a move clipped at the
-    edge costs what was actually flown (clip_energy='flown'; a fully clipped move is a
-    hover) or the full move ('full'). Hover costs P_H, or 0 parked at the base;
-    execute costs P_E + P_H anywhere.
-    """
-    is_move = actions < 8
-    if s.clip_energy == "flown":
-        axes = np.abs(new_pos - pos).sum(axis=-1)
-    else:
-        axes = np.abs(DISPLACEMENT[actions]).sum(axis=-1)
-    at_base = (pos[..., 0] == s.grid_size - 1) & (pos[..., 1] == s.grid_size - 1)
-    hover = np.where(at_base, 0.0, s.p_hover)
-    move = np.where(axes == 2, s.diagonal_cost, np.where(axes == 1, s.straight_cost, hover))
-    return np.where(is_move, move, np.where(actions == Action.EXECUTE, s.execute_cost, hover))
 
 
 class MissionEnv:
@@ -64,13 +46,13 @@ class MissionEnv:
         self.autoreset = autoreset
         self.obs_size = obs_size(s)
         K, Kt, C = s.n_drones, s.n_tasks, s.n_cells
-        # (cells, 10) tables: where each action leads and what it costs, from step_energy itself
+        # (cells, N_ACTIONS) tables: where each action leads and what it costs, from step_energy itself
         xy = np.stack(np.divmod(np.arange(C), s.grid_size), axis=-1)
         nxt = np.clip(xy[:, None, :] + DISPLACEMENT[None], 0, s.grid_size - 1)
         self._xy = xy
         self._next = nxt[..., 0] * s.grid_size + nxt[..., 1]
         self._cost = step_energy(s, np.broadcast_to(xy[:, None, :], nxt.shape), nxt,
-                                 np.broadcast_to(np.arange(10), (C, 10)))
+                                 np.broadcast_to(np.arange(N_ACTIONS), (C, N_ACTIONS)))
         self._ret = s.return_energy_table
         self.cell = np.full((E, K), s.base_index, np.int64)
         self.battery = np.zeros((E, K))
@@ -180,15 +162,15 @@ class MissionEnv:
         a = np.asarray(actions)
         if a.shape != (self.num_envs, s.n_drones):
             raise ValueError(f"step: actions must be shaped ({self.num_envs}, {s.n_drones}), got {a.shape}")
-        if a.dtype.kind not in "iu" or a.min() < 0 or a.max() > 9:
-            raise ValueError("step: actions must be integers in [0, 9] (mission.Action)")
+        if a.dtype.kind not in "iu" or a.min() < 0 or a.max() >= N_ACTIONS:
+            raise ValueError(f"step: actions must be integers in [0, {N_ACTIONS - 1}] (mission.Action)")
         all_live = self.active.all()
         if not all_live:  # frozen slots (autoreset=False) hover in place and pay nothing
             a = np.where(self.active[:, None], a, _HOVER)
         battery_before = self.battery
 
         # 1. moves and energy, from the precomputed tables
-        cell_action = self.cell * 10 + a
+        cell_action = self.cell * N_ACTIONS + a
         cost = np.take(self._cost, cell_action)
         if not all_live:
             cost = cost * self.active[:, None]
@@ -205,7 +187,7 @@ class MissionEnv:
             left = np.take(self.remaining, flat)
             eligible &= left > 0
             if s.execute_needs_energy:
-                eligible &= battery_before > s.execute_cost
+                eligible &= battery_before > execute_energy(s)
             demand = np.bincount(flat[eligible], minlength=self.remaining.size)
             if np.any(demand > self.remaining.ravel()):  # more executors than units left somewhere
                 progress = self._first_come(eligible, flat, left)

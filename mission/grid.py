@@ -35,11 +35,26 @@ DISPLACEMENT = np.array(
 )
 DISPLACEMENT.setflags(write=False)
 
+#: the eight moves (the actions that change the cell), in id order; then the two that stay put.
+MOVES = tuple(a for a in Action if DISPLACEMENT[a].any())
+N_MOVES = len(MOVES)
+DIAGONAL_MOVES = tuple(a for a in MOVES if DISPLACEMENT[a].all())
+STRAIGHT_MOVES = tuple(a for a in MOVES if not DISPLACEMENT[a].all())
+#: (10,) bool by action id: True for the moves. ``IS_MOVE[actions]`` works on arrays of ids.
+IS_MOVE = np.array([a in MOVES for a in Action])
+IS_MOVE.setflags(write=False)
+
 #: action id for a displacement: MOVE_FOR[dx + 1, dy + 1]; (0, 0) maps to HOVER.
 MOVE_FOR = np.full((3, 3), int(Action.HOVER), dtype=np.int64)
-for _a in range(8):
+for _a in MOVES:
     MOVE_FOR[DISPLACEMENT[_a, 0] + 1, DISPLACEMENT[_a, 1] + 1] = _a
 MOVE_FOR.setflags(write=False)
+
+#: action id after mirroring the grid across its main diagonal, (dx, dy) -> (dy, dx); HOVER and
+#: EXECUTE stay. The mirror is its own inverse. mission.encoder maps encoded states with it.
+MIRRORED_ACTION = np.array([MOVE_FOR[DISPLACEMENT[a, 1] + 1, DISPLACEMENT[a, 0] + 1] if a in MOVES else int(a)
+                            for a in Action], dtype=np.int64)
+MIRRORED_ACTION.setflags(write=False)
 
 
 def cell_index(x, y, n: int):

@@ -1,78 +1,22 @@
 """Safety rules shared by the simulator, the trainer and the onboard shield.
 
-* Return energy B_R (SPEC §4, **decision**): the exact cost of the cheapest flight
-  from a cell to the base under the action energies of SPEC §2, found by Dijkstra on
-  the grid. Because a diagonal move (P_F) is cheaper than a straight one, the cheapest
-  route zig-zags diagonally where the parity allows: (2, 0) costs 2 P_F, not two
-  straight moves. It is never below the paper's d * P_F / v bound.
+* What the grid world really does with an action at the edge (:func:`clip_to_grid`).
 * The action mask: moves that would leave the grid, and optionally any action after
   which the battery would be short of the return energy from where it leaves the drone.
+  The energies and the return energy B_R come from mission.energy (docs/mission.md,
+  "Energy model"), the one place they are defined.
 """
 from __future__ import annotations
 
-import heapq
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .env import step_energy
-from .grid import DISPLACEMENT, MOVE_FOR, N_ACTIONS, Action
+from .energy import step_energy
+from .grid import DISPLACEMENT, IS_MOVE, MOVE_FOR, N_ACTIONS
 
 if TYPE_CHECKING:  # pragma: no cover
     from .scenario import Scenario
-
-MOVES = tuple(range(8))
-#: order in which equally cheap homeward moves are preferred: diagonals first.
-_HOME_PREFERENCE = (4, 5, 6, 7, 0, 1, 2, 3)
-
-
-def _move_cost(s: "Scenario", a: int) -> float:
-    dx, dy = DISPLACEMENT[a]
-    return s.diagonal_cost if dx and dy else s.straight_cost
-
-
-def cheapest_return_energy(s: "Scenario") -> np.ndarray:
-    """B_R for every cell, row-major (N*N,), by Dijkstra from the base."""
-    n = s.grid_size
-    dist = np.full(n * n, np.inf)
-    dist[s.base_index] = 0.0
-    heap = [(0.0, s.base_index)]
-    while heap:
-        d, c = heapq.heappop(heap)
-        if d > dist[c]:
-            continue
-        x, y = divmod(c, n)
-        for a in MOVES:
-            nx, ny = x + DISPLACEMENT[a, 0], y + DISPLACEMENT[a, 1]
-            if 0 <= nx < n and 0 <= ny < n:
-                nd = d + _move_cost(s, a)  # moves are symmetric: cost c->nb equals nb->c
-                if nd < dist[nx * n + ny] - 1e-12:
-                    dist[nx * n + ny] = nd
-                    heapq.heappush(heap, (nd, nx * n + ny))
-    return dist
-
-
-def home_action_table(s: "Scenario") -> np.ndarray:
-    """For every cell, the first move of a cheapest flight home (HOVER at the base)."""
-    n, table = s.grid_size, np.full(s.n_cells, int(Action.HOVER), dtype=np.int64)
-    ret = s.return_energy_table
-    for c in range(s.n_cells):
-        if c == s.base_index:
-            continue
-        x, y = divmod(c, n)
-        best, best_key = None, (np.inf, np.inf)
-        for a in _HOME_PREFERENCE:
-            nx, ny = x + DISPLACEMENT[a, 0], y + DISPLACEMENT[a, 1]
-            if 0 <= nx < n and 0 <= ny < n:
-                cost = _move_cost(s, a) + ret[nx * n + ny]
-                # equal costs (free moves when a rate is 0) go to the move that gets closer,
-                # so following the table can never circle
-                key = (round(cost, 9), max(n - 1 - nx, n - 1 - ny))
-                if key < best_key:
-                    best, best_key = a, key
-        table[c] = best
-    table.setflags(write=False)
-    return table
 
 
 def clip_to_grid(s: "Scenario", pos: np.ndarray, actions: np.ndarray) -> np.ndarray:
@@ -82,7 +26,7 @@ def clip_to_grid(s: "Scenario", pos: np.ndarray, actions: np.ndarray) -> np.ndar
     semantics, so a vehicle flying them does what the policy expects."""
     pos, actions = np.asarray(pos, np.int64), np.asarray(actions, np.int64)
     flown = np.clip(pos + DISPLACEMENT[actions], 0, s.grid_size - 1) - pos
-    return np.where(actions < 8, MOVE_FOR[flown[..., 0] + 1, flown[..., 1] + 1], actions)
+    return np.where(IS_MOVE[actions], MOVE_FOR[flown[..., 0] + 1, flown[..., 1] + 1], actions)
 
 
 def in_grid_mask(s: "Scenario", pos: np.ndarray) -> np.ndarray:

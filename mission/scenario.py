@@ -2,7 +2,8 @@
 
 Each field carries its documentation in ``metadata["doc"]`` (shown by
 ``modn scenario --fields``); fields marked **decision** are choices where the paper
-is silent or the authors' code differs (see SPEC.md beside the project).
+is silent or the authors' code differs (docs/mission.md, "Decisions"). Validation raises
+:class:`~mission.errors.InputError` (a ValueError) naming the field.
 """
 from __future__ import annotations
 
@@ -15,7 +16,9 @@ from typing import Any
 
 import numpy as np
 
+from . import energy
 from .energy import Airframe, hover_power_w, forward_power_w, joules_per_unit, step_seconds
+from .errors import InputError
 
 SCHEMA_VERSION = 1
 REWARD_MODES = ("individual", "shared")
@@ -79,7 +82,7 @@ class Scenario:
 
     def _validate(self) -> None:
         def fail(name: str, why: str) -> None:
-            raise ValueError(f"scenario field '{name}': {why} (got {getattr(self, name)!r})")
+            raise InputError(f"scenario field '{name}': {why} (got {getattr(self, name)!r})")
 
         def integer(name: str, low: int) -> None:
             v = getattr(self, name)
@@ -159,19 +162,21 @@ class Scenario:
     def max_task_length(self) -> int:
         return self.task_length
 
+    # the energy model lives in mission.energy; these are its values for this scenario
     @property
     def straight_cost(self) -> float:
-        """A straight move flies 1 of sqrt(2) cell lengths and hovers the rest of the step."""
-        s = math.sqrt(2) / 2
-        return self.p_forward * s + self.p_hover * (1 - s)
+        """Units of one straight move (mission.energy.straight_move_energy)."""
+        return energy.straight_move_energy(self)
 
     @property
     def diagonal_cost(self) -> float:
-        return self.p_forward
+        """Units of one diagonal move (mission.energy.diagonal_move_energy)."""
+        return energy.diagonal_move_energy(self)
 
     @property
     def execute_cost(self) -> float:
-        return self.p_execute + self.p_hover
+        """Units of one execute step (mission.energy.execute_energy)."""
+        return energy.execute_energy(self)
 
     @property
     def step_seconds(self) -> float:
@@ -205,25 +210,21 @@ class Scenario:
 
     @cached_property
     def return_energy_table(self) -> np.ndarray:
-        """Return energy B_R of every cell (row-major), float64 (N*N,). See mission.safety."""
-        from .safety import cheapest_return_energy
-
-        table = cheapest_return_energy(self)
+        """Return energy B_R of every cell (row-major), float64 (N*N,). See mission.energy."""
+        table = energy.cheapest_return_energy(self)
         table.setflags(write=False)
         return table
 
     @cached_property
     def home_actions(self) -> np.ndarray:
         """For every cell, the first move of a cheapest flight home (HOVER at the base)."""
-        from .safety import home_action_table
-
-        return home_action_table(self)
+        return energy.home_action_table(self, self.return_energy_table)
 
     # ------------------------------------------------------------------ persistence
     def replace(self, **changes: Any) -> "Scenario":
         unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
         if unknown:
-            raise ValueError(f"unknown scenario field(s): {', '.join(sorted(unknown))}")
+            raise InputError(f"unknown scenario field(s): {', '.join(sorted(unknown))}")
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
@@ -238,20 +239,20 @@ class Scenario:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "Scenario":
         if not isinstance(data, dict):
-            raise ValueError("a scenario must be a JSON object")
+            raise InputError("a scenario must be a JSON object")
         data = dict(data)
         version = data.pop("schema_version", SCHEMA_VERSION)
         if version != SCHEMA_VERSION:
-            raise ValueError(f"scenario schema_version {version!r} is not supported (this modn reads {SCHEMA_VERSION})")
+            raise InputError(f"scenario schema_version {version!r} is not supported (this modn reads {SCHEMA_VERSION})")
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = set(data) - known
         if unknown:
-            raise ValueError(f"unknown scenario field(s): {', '.join(sorted(unknown))}")
+            raise InputError(f"unknown scenario field(s): {', '.join(sorted(unknown))}")
         if isinstance(data.get("airframe"), dict):
             af_known = {f.name for f in dataclasses.fields(Airframe)}
             bad = set(data["airframe"]) - af_known
             if bad:
-                raise ValueError(f"unknown airframe field(s): {', '.join(sorted(bad))}")
+                raise InputError(f"unknown airframe field(s): {', '.join(sorted(bad))}")
         return cls(**data)
 
     @classmethod
@@ -259,7 +260,7 @@ class Scenario:
         try:
             data = json.loads(text)
         except json.JSONDecodeError as exc:
-            raise ValueError(f"scenario JSON is not valid: {exc}") from None
+            raise InputError(f"scenario JSON is not valid: {exc}") from None
         return cls.from_dict(data)
 
     @staticmethod
