@@ -1,4 +1,5 @@
-"""The one state encoder (SPEC §6), used by the simulator, the trainer and the onboard loop.
+"""The one state encoder (docs/mission.md, "The encoder and its symmetries"), used by the
+simulator, the trainer and the onboard loop.
 
 S_t = <task cells, drone cells, last actions, remaining task lengths, batteries>,
 every value normalised (**decision**; raw values stop DQN from learning here):
@@ -23,19 +24,31 @@ when the grid is mirrored.
 
 :func:`layout` describes this as data; it is written into every exported manifest and
 checked again onboard.
+
+Symmetries: the world has two exact ones, mirroring the grid across its main diagonal
+((x, y) -> (y, x): the base (N-1, N-1) stays, every action keeps its energy) and permuting
+the unordered task slots. Every segment declares how it maps under each
+(:class:`MirrorRule`, :class:`TaskRule`; :func:`layout` refuses a segment that declares
+none), and :func:`mirror_states`, :func:`mirror_actions` and :func:`permute_tasks` are
+built from those declarations, so the trainer's augmentations never read offsets.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+from enum import Enum
 from functools import lru_cache
+from typing import Callable
 
 import numpy as np
 
-from .grid import DISPLACEMENT, N_ACTIONS
+from .grid import DISPLACEMENT, MIRRORED_ACTION, MOVES, N_ACTIONS, Action
 from .scenario import Scenario
 
 ENCODER_VERSION = 1
-#: the reach segment covers actions 0..8 (execute stays where hover stays)
-REACH_ACTIONS = 9
+#: the actions the reach segment covers: the moves, then hover (execute stays where hover stays)
+REACHED_BY = MOVES + (Action.HOVER,)
+REACH_ACTIONS = len(REACHED_BY)
+assert REACHED_BY == tuple(Action)[:REACH_ACTIONS]  # so a reach block's column i is action i
 
 
 @lru_cache(maxsize=64)
@@ -74,25 +87,93 @@ def _action_width(s: Scenario) -> int:
     return N_ACTIONS if s.action_encoding == "onehot" else 1
 
 
+class MirrorRule(Enum):
+    """How a segment changes when the grid is mirrored across its main diagonal."""
+
+    SWAP_XY = "every (x, y) pair becomes (y, x)"
+    ACTION_CODE = "every value a / 9 becomes MIRRORED_ACTION[a] / 9"
+    ACTION_COLUMNS = "every drone's block of one column per action is reordered by MIRRORED_ACTION"
+    INVARIANT = "unchanged"
+
+
+class TaskRule(Enum):
+    """How a segment changes when the task slots are permuted."""
+
+    TASK_PAIRS = "one (x, y) pair per task, moved with its task"
+    TASK_VALUES = "one value per task, moved with its task"
+    INVARIANT = "unchanged"
+
+
+@dataclass(frozen=True)
+class SegmentSpec:
+    """One segment of the observation: its size and scale for a scenario, and its symmetries."""
+
+    name: str
+    size: Callable[[Scenario], int]
+    scale: Callable[[Scenario], str]
+    low: float
+    high: float
+    mirror: MirrorRule
+    tasks: TaskRule
+    present: Callable[[Scenario], bool] = lambda s: True
+
+
+def _span(s: Scenario) -> str:
+    return f"cell / {float(s.grid_size - 1):g}"
+
+
+#: the segments in observation order (a scenario uses those whose ``present`` holds)
+SEGMENTS: tuple[SegmentSpec, ...] = (
+    SegmentSpec("task_cells", lambda s: 2 * s.n_tasks, _span, 0.0, 1.0, MirrorRule.SWAP_XY, TaskRule.TASK_PAIRS),
+    SegmentSpec("drone_cells", lambda s: 2 * s.n_drones, _span, 0.0, 1.0, MirrorRule.SWAP_XY, TaskRule.INVARIANT),
+    SegmentSpec("last_actions", lambda s: s.n_drones, lambda s: f"action / {N_ACTIONS - 1}", 0.0, 1.0,
+                MirrorRule.ACTION_CODE, TaskRule.INVARIANT, present=lambda s: s.action_encoding == "scaled"),
+    SegmentSpec("last_actions", lambda s: s.n_drones * N_ACTIONS, lambda s: f"one-hot of {N_ACTIONS}", 0.0, 1.0,
+                MirrorRule.ACTION_COLUMNS, TaskRule.INVARIANT, present=lambda s: s.action_encoding == "onehot"),
+    SegmentSpec("remaining", lambda s: s.n_tasks, lambda s: f"tau / {s.max_task_length}", 0.0, 1.0,
+                MirrorRule.INVARIANT, TaskRule.TASK_VALUES),
+    SegmentSpec("battery", lambda s: s.n_drones, lambda s: f"B_k / {s.battery:g}, clipped", -1.0, 1.0,
+                MirrorRule.INVARIANT, TaskRule.INVARIANT),
+    # reach is a function of cells and remaining lengths: a minimum over tasks (order-free), and
+    # per action, so it reorders with the actions under the mirror
+    SegmentSpec("reach", lambda s: REACH_ACTIONS * s.n_drones,
+                lambda s: f"steps to the nearest open task after actions 0..8 / {float(s.grid_size - 1):g}", 0.0, 1.0,
+                MirrorRule.ACTION_COLUMNS, TaskRule.INVARIANT, present=lambda s: s.reach_features),
+)
+
+
+def _check(spec: SegmentSpec, size: int, s: Scenario) -> None:
+    """Refuse a segment whose symmetries are undeclared or cannot fit its size: a segment nobody
+    maps would make the trainer's augmented transitions silently wrong."""
+    if not isinstance(spec.mirror, MirrorRule):
+        raise TypeError(f"encoder segment {spec.name!r} declares no mirror symmetry (a mission.encoder.MirrorRule)")
+    if not isinstance(spec.tasks, TaskRule):
+        raise TypeError(f"encoder segment {spec.name!r} declares no task-permutation symmetry (a mission.encoder.TaskRule)")
+    fits = {MirrorRule.SWAP_XY: size % 2 == 0, MirrorRule.ACTION_CODE: size == s.n_drones,
+            MirrorRule.ACTION_COLUMNS: size % s.n_drones == 0 and size // s.n_drones in (N_ACTIONS, REACH_ACTIONS),
+            MirrorRule.INVARIANT: True}[spec.mirror]
+    fits &= {TaskRule.TASK_PAIRS: size == 2 * s.n_tasks, TaskRule.TASK_VALUES: size == s.n_tasks,
+             TaskRule.INVARIANT: True}[spec.tasks]
+    if not fits:
+        raise ValueError(f"encoder segment {spec.name!r} of size {size} does not fit {spec.mirror} / {spec.tasks}")
+
+
+def segments(s: Scenario) -> list[tuple[SegmentSpec, slice]]:
+    """The scenario's segments with their columns, each checked for declared symmetries."""
+    out, offset = [], 0
+    for spec in SEGMENTS:
+        if spec.present(s):
+            size = spec.size(s)
+            _check(spec, size, s)
+            out.append((spec, slice(offset, offset + size)))
+            offset += size
+    return out
+
+
 def layout(s: Scenario) -> list[dict]:
     """Segments of the observation vector, in order, with their offsets and scales."""
-    span = float(s.grid_size - 1)
-    segs = [
-        ("task_cells", 2 * s.n_tasks, f"cell / {span:g}", 0.0, 1.0),
-        ("drone_cells", 2 * s.n_drones, f"cell / {span:g}", 0.0, 1.0),
-        ("last_actions", s.n_drones * _action_width(s),
-         "one-hot of 10" if s.action_encoding == "onehot" else f"action / {N_ACTIONS - 1}", 0.0, 1.0),
-        ("remaining", s.n_tasks, f"tau / {s.max_task_length}", 0.0, 1.0),
-        ("battery", s.n_drones, f"B_k / {s.battery:g}, clipped", -1.0, 1.0),
-    ]
-    if s.reach_features:
-        segs.append(("reach", REACH_ACTIONS * s.n_drones, f"steps to the nearest open task after actions 0..8 / {span:g}",
-                     0.0, 1.0))
-    out, offset = [], 0
-    for name, size, scale, low, high in segs:
-        out.append({"name": name, "offset": offset, "size": size, "scale": scale, "low": low, "high": high})
-        offset += size
-    return out
+    return [{"name": spec.name, "offset": cols.start, "size": cols.stop - cols.start, "scale": spec.scale(s),
+             "low": spec.low, "high": spec.high} for spec, cols in segments(s)]
 
 
 @lru_cache(maxsize=64)
@@ -150,3 +231,76 @@ def encode(s: Scenario, task_xy: np.ndarray, drone_xy: np.ndarray, last_action: 
     if s.reach_features:
         out[..., o:o + REACH_ACTIONS * k] = reach(s, task_xy, drone_xy, remaining).reshape(batch + (REACH_ACTIONS * k,))
     return out
+
+
+# ------------------------------------------------------------------ symmetries
+def mirror_actions(actions: np.ndarray) -> np.ndarray:
+    """Action ids after mirroring the grid across its main diagonal (any shape)."""
+    return MIRRORED_ACTION[actions]
+
+
+@lru_cache(maxsize=64)
+def _mirror_maps(s: Scenario) -> tuple[np.ndarray, tuple[slice, ...]]:
+    """(obs_size,) source column of every mirrored column, and the ACTION_CODE segments' columns
+    (their values change, so the gather leaves them in place for :func:`mirror_states`)."""
+    cols, codes = np.arange(obs_size(s)), []
+    # a block's new column j shows old column inverse(j): the mirrored state's action
+    # MIRRORED_ACTION[a] carries what action a carried
+    inverse = np.argsort(MIRRORED_ACTION)
+    for spec, sl in segments(s):
+        at, size = sl.start, sl.stop - sl.start
+        if spec.mirror is MirrorRule.SWAP_XY:
+            cols[sl] = at + (np.arange(size) ^ 1)
+        elif spec.mirror is MirrorRule.ACTION_COLUMNS:
+            width = size // s.n_drones
+            cols[sl] = (at + width * np.arange(s.n_drones)[:, None] + inverse[None, :width]).ravel()
+        elif spec.mirror is MirrorRule.ACTION_CODE:
+            codes.append(sl)
+        elif spec.mirror is not MirrorRule.INVARIANT:  # pragma: no cover - _check already refused it
+            raise TypeError(f"encoder segment {spec.name!r}: no mirror map for {spec.mirror!r}")
+    cols.setflags(write=False)
+    return cols, tuple(codes)
+
+
+def mirror_states(s: Scenario, obs: np.ndarray, where: np.ndarray | None = None) -> np.ndarray:
+    """Encoded states (..., obs_size) of the grid mirrored across its main diagonal: exactly
+    ``encode`` of the mirrored world (cells (x, y) -> (y, x), actions -> MIRRORED_ACTION).
+
+    ``where`` (bool, shaped ``obs.shape[:-1]``) mirrors only those states; returns a new array.
+    """
+    cols, codes = _mirror_maps(s)
+    obs = np.asarray(obs)
+    out = obs.copy()
+    sel = obs[where] if where is not None else obs.reshape(-1, obs.shape[-1])
+    new = sel[:, cols]
+    for sl in codes:
+        new[:, sl] = MIRRORED_ACTION[np.rint(sel[:, sl] * (N_ACTIONS - 1)).astype(np.int64)] / (N_ACTIONS - 1)
+    if where is not None:
+        out[where] = new
+    else:
+        out[...] = new.reshape(obs.shape)
+    return out
+
+
+def task_permutation_columns(s: Scenario, perm: np.ndarray) -> np.ndarray:
+    """Column indices (..., obs_size) that list the tasks of every state in the order ``perm``
+    (..., n_tasks): slot j of the result holds task perm[j]. Gather with np.take_along_axis."""
+    perm = np.asarray(perm)
+    size = obs_size(s)
+    cols = np.broadcast_to(np.arange(size), perm.shape[:-1] + (size,)).copy()
+    for spec, sl in segments(s):
+        at = sl.start
+        if spec.tasks is TaskRule.TASK_PAIRS:
+            cols[..., at:sl.stop:2] = at + 2 * perm
+            cols[..., at + 1:sl.stop:2] = at + 2 * perm + 1
+        elif spec.tasks is TaskRule.TASK_VALUES:
+            cols[..., at:sl.stop] = at + perm
+        elif spec.tasks is not TaskRule.INVARIANT:  # pragma: no cover - _check already refused it
+            raise TypeError(f"encoder segment {spec.name!r}: no task map for {spec.tasks!r}")
+    return cols
+
+
+def permute_tasks(s: Scenario, obs: np.ndarray, perm: np.ndarray) -> np.ndarray:
+    """Encoded states (..., obs_size) with their task slots reordered by ``perm`` (..., n_tasks):
+    exactly ``encode`` of the same world with task j listed in slot i where perm[i] = j."""
+    return np.take_along_axis(np.asarray(obs), task_permutation_columns(s, perm), axis=-1)
