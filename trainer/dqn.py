@@ -5,7 +5,7 @@ the E transitions into the replay, then ``replay_ratio * E`` gradient steps (fra
 carry over), each on an independent minibatch per drone, all K drones in one batched
 forward/backward. Optionally (``augment``) each sampled minibatch is also passed through
 two exact symmetries of the world (task slots shuffled, grid mirrored across its
-diagonal). Every piece of state lives here so a checkpoint can hold all of it and a
+diagonal), both mapped by mission.encoder (docs/trainer.md, "Symmetry augmentation"). Every piece of state lives here so a checkpoint can hold all of it and a
 resumed run continues bit for bit.
 """
 from __future__ import annotations
@@ -15,18 +15,12 @@ import json
 import numpy as np
 import torch
 
-from mission import DISPLACEMENT, N_ACTIONS, MissionEnv, Scenario, layout
-from mission.encoder import REACH_ACTIONS
-from mission.grid import MOVE_FOR
+from mission import N_ACTIONS, MissionEnv, Scenario
+from mission.encoder import mirror_actions, mirror_states, task_permutation_columns
 
 from .hyper import Hyper
 from .qnet import StackedQNet
 from .replay import Replay
-
-
-#: action id after mirroring the grid across its main diagonal ((dx, dy) -> (dy, dx))
-TRANSPOSED = np.array([MOVE_FOR[DISPLACEMENT[a, 1] + 1, DISPLACEMENT[a, 0] + 1] if a < 8 else a for a in range(N_ACTIONS)])
-INVERSE_TRANSPOSED = np.argsort(TRANSPOSED)
 
 
 def env_state(env: MissionEnv) -> dict:
@@ -80,11 +74,6 @@ class DQNTrainer:
         # fused: one kernel for all parameters (3x faster than the default loop on CPU here)
         self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=hyper.lr, fused=True)
         self.replay = Replay(hyper.buffer_size, obs, K)
-        segments = {seg["name"]: seg["offset"] for seg in layout(scenario)}
-        self._cells_at, self._remaining_at = segments["task_cells"], segments["remaining"]
-        self._drones_at, self._actions_at = segments["drone_cells"], segments["last_actions"]
-        self._actions_width = segments["remaining"] - segments["last_actions"]
-        self._reach_at = segments.get("reach")
         mode = hyper.augment if hyper.augment != "auto" else ("both" if scenario.task_cells is None else "off")
         self.augment_tasks, self.augment_mirror = mode in ("tasks", "both"), mode in ("mirror", "both")
         # one generator for exploration and replay sampling; the env has its own for missions
@@ -114,41 +103,18 @@ class DQNTrainer:
         Tasks are unordered, so a state with its task slots permuted is the same state:
         training on such copies teaches every network that invariance (data augmentation).
         """
-        s = self.scenario
-        Kt = s.n_tasks
-        perm = np.argsort(self.rng.random(shape + (Kt,)), axis=-1)        # (K, B, Kt): slot j <- task perm[j]
-        cols = np.broadcast_to(np.arange(self.env.obs_size), shape + (self.env.obs_size,)).copy()
-        cols[..., self._cells_at:self._cells_at + 2 * Kt:2] = self._cells_at + 2 * perm
-        cols[..., self._cells_at + 1:self._cells_at + 2 * Kt:2] = self._cells_at + 2 * perm + 1
-        cols[..., self._remaining_at:self._remaining_at + Kt] = self._remaining_at + perm
-        return cols
+        perm = np.argsort(self.rng.random(shape + (self.scenario.n_tasks,)), axis=-1)  # slot j <- task perm[j]
+        return task_permutation_columns(self.scenario, perm)
 
-    def _transpose(self, obs: np.ndarray, next_obs: np.ndarray, actions: np.ndarray, flip: np.ndarray) -> None:
-        """Mirror the flagged samples (K, B) across the grid's main diagonal, in place.
+    def _mirror(self, obs: np.ndarray, next_obs: np.ndarray, actions: np.ndarray,
+                flip: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The transitions with the flagged samples (K, B) mirrored across the grid's main diagonal.
 
-        Swapping x and y maps the grid onto itself with the base (N-1, N-1) fixed and every
-        action's energy unchanged, so a mirrored transition is a real transition of the
-        same scenario: cells swap their coordinates and actions map through TRANSPOSED.
+        The mirror maps the grid onto itself with the base (N-1, N-1) fixed and every action's
+        energy unchanged, so a mirrored transition is a real transition of the same scenario.
         """
         s = self.scenario
-        for o in (obs, next_obs):
-            for at, n in ((self._cells_at, s.n_tasks), (self._drones_at, s.n_drones)):
-                xs = o[..., at:at + 2 * n:2][flip]
-                o[..., at:at + 2 * n:2][flip] = o[..., at + 1:at + 2 * n:2][flip]
-                o[..., at + 1:at + 2 * n:2][flip] = xs
-            la = o[..., self._actions_at:self._actions_at + self._actions_width]
-            if s.action_encoding == "onehot":
-                blocks = la.reshape(la.shape[:2] + (s.n_drones, N_ACTIONS))
-                blocks[flip] = blocks[flip][..., INVERSE_TRANSPOSED]
-            else:
-                codes = np.rint(la[flip] * (N_ACTIONS - 1)).astype(np.int64)
-                la[flip] = TRANSPOSED[codes] / (N_ACTIONS - 1)
-            if self._reach_at is not None:
-                # one value per action 0..8 and drone: the actions map through TRANSPOSED as below
-                ra = o[..., self._reach_at:self._reach_at + REACH_ACTIONS * s.n_drones]
-                blocks = ra.reshape(ra.shape[:2] + (s.n_drones, REACH_ACTIONS))
-                blocks[flip] = blocks[flip][..., INVERSE_TRANSPOSED[:REACH_ACTIONS]]
-        actions[flip] = TRANSPOSED[actions[flip]]
+        return mirror_states(s, obs, flip), mirror_states(s, next_obs, flip), np.where(flip, mirror_actions(actions), actions)
 
     def learn(self) -> float:
         h = self.hyper
@@ -158,7 +124,7 @@ class DQNTrainer:
             obs = np.take_along_axis(obs, cols, axis=2)
             next_obs = np.take_along_axis(next_obs, cols, axis=2)
         if self.augment_mirror:
-            self._transpose(obs, next_obs, actions, self.rng.random(obs.shape[:2]) < 0.5)
+            obs, next_obs, actions = self._mirror(obs, next_obs, actions, self.rng.random(obs.shape[:2]) < 0.5)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=h.precision == "bf16"):
             y = double_dqn_target(self.policy, self.target, torch.from_numpy(rewards), torch.from_numpy(next_obs),
                                   torch.from_numpy(terminated), h.gamma)

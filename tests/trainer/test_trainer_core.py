@@ -204,12 +204,12 @@ def test_task_permutation_keeps_each_task_whole():
     assert len({tuple(o) for o in shuffled.reshape(-1, obs.shape[1])}) > 1
 
 
-@pytest.mark.parametrize("encoding, reach", [("scaled", False), ("onehot", False), ("scaled", True)])
+@pytest.mark.parametrize("encoding, reach", [("scaled", False), ("onehot", False), ("scaled", True), ("onehot", True)])
 def test_mirror_augmentation_is_a_true_symmetry_of_the_world(encoding, reach):
     """Fly a mission and its mirror image side by side: mirroring the first one's
     transitions must give exactly the second one's observations, rewards and actions."""
     from mission import MissionEnv, Missions, sample_missions
-    from trainer.dqn import TRANSPOSED
+    from mission.encoder import mirror_actions
 
     s = presets.get("paper-random").replace(action_encoding=encoding, reach_features=reach)
     m = sample_missions(s, 3, 7)
@@ -223,10 +223,10 @@ def test_mirror_augmentation_is_a_true_symmetry_of_the_world(encoding, reach):
         obs_a, obs_b = a_env.observe(), b_env.observe()
         actions = rng.integers(0, 10, (3, 4))
         next_a, r_a, *_ = a_env.step(actions)
-        next_b, r_b, *_ = b_env.step(TRANSPOSED[actions])
+        next_b, r_b, *_ = b_env.step(mirror_actions(actions))
         np.testing.assert_allclose(r_a, r_b)
         o, o2, a = obs_a[None].copy(), next_a[None].copy(), actions.T[:1].copy()  # (1, E, obs), drone 0's actions
-        tr._transpose(o, o2, a, np.ones((1, 3), bool))
-        np.testing.assert_allclose(o[0], obs_b, atol=1e-6)
-        np.testing.assert_allclose(o2[0], next_b, atol=1e-6)
-        np.testing.assert_array_equal(a[0], TRANSPOSED[actions[:, 0]])
+        o, o2, a = tr._mirror(o, o2, a, np.ones((1, 3), bool))
+        np.testing.assert_array_equal(o[0], obs_b)
+        np.testing.assert_array_equal(o2[0], next_b)
+        np.testing.assert_array_equal(a[0], mirror_actions(actions[:, 0]))
