@@ -1,4 +1,4 @@
-"""The two reward modes (SPEC §5), on arrays shaped (E, K).
+"""The two reward modes (docs/mission.md, "Rewards"), on arrays shaped (E, K).
 
 Both see the same step outcome: ``progress`` (E, K) — 1 where drone k's own execute
 reduced a task this step — ``done`` (E,) — all tasks finished this step — and

@@ -26,6 +26,7 @@ from typing import Any
 import torch
 
 from mission import Scenario
+from mission.errors import InputError
 
 from .qnet import StackedQNet
 
@@ -50,9 +51,9 @@ def checkpoint_path(path: str | os.PathLike) -> Path:
     if p.is_dir():
         p = p / "checkpoints" / LATEST
         if not p.is_file():
-            raise ValueError(f"{path} has no checkpoint (expected {p}); is it a training run directory?")
+            raise InputError(f"{path} has no checkpoint (expected {p}); is it a training run directory?")
     elif not p.is_file():
-        raise ValueError(f"checkpoint {path} does not exist")
+        raise InputError(f"checkpoint {path} does not exist")
     return p
 
 
@@ -90,30 +91,30 @@ def load_checkpoint(path: str | os.PathLike, scenario: Scenario | None = None,
                     with_train_state: bool = False) -> Checkpoint:
     """Load a run directory (its latest checkpoint) or a checkpoint file.
 
-    Raises ValueError with a clear message for a missing or corrupt file, another schema
+    Raises InputError with a clear message for a missing or corrupt file, another schema
     version, or (if ``scenario`` is given) a checkpoint trained on a different scenario.
     """
     p = checkpoint_path(path)
     try:
         doc = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many kinds for a damaged file
-        raise ValueError(f"{p} is not a readable modn checkpoint ({type(exc).__name__}: {str(exc)[:200]})") from None
+        raise InputError(f"{p} is not a readable modn checkpoint ({type(exc).__name__}: {str(exc)[:200]})") from None
     if not isinstance(doc, dict) or doc.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{p} is not a modn trainer checkpoint")
+        raise InputError(f"{p} is not a modn trainer checkpoint")
     version = doc.get("schema_version")
     if version != CHECKPOINT_SCHEMA:
-        raise ValueError(f"{p} has checkpoint schema version {version!r}; this modn reads version {CHECKPOINT_SCHEMA}")
+        raise InputError(f"{p} has checkpoint schema version {version!r}; this modn reads version {CHECKPOINT_SCHEMA}")
     try:
         saved = Scenario.from_dict(doc["scenario"])
         net = doc["net"]
         qnet = StackedQNet(net["n_drones"], net["obs_size"], tuple(net["hidden"]), net["n_actions"])
         qnet.load_state_dict(doc["policy"])
     except (KeyError, TypeError, RuntimeError) as exc:
-        raise ValueError(f"{p} is damaged: {type(exc).__name__}: {str(exc)[:200]}") from None
+        raise InputError(f"{p} is damaged: {type(exc).__name__}: {str(exc)[:200]}") from None
     if scenario is not None:
         diff = _scenario_difference(saved, scenario)
         if diff:
-            raise ValueError(f"{p} was trained on scenario {saved.name!r}, which differs from the given scenario "
+            raise InputError(f"{p} was trained on scenario {saved.name!r}, which differs from the given scenario "
                              f"{scenario.name!r} in: {', '.join(diff)}")
     qnet.eval()
     for param in qnet.parameters():
@@ -125,5 +126,5 @@ def load_checkpoint(path: str | os.PathLike, scenario: Scenario | None = None,
 
 def read_train_state(ckpt: Checkpoint) -> dict[str, Any]:
     if ckpt.train_state is None:
-        raise ValueError(f"{ckpt.path} holds no training state (it cannot be resumed)")
+        raise InputError(f"{ckpt.path} holds no training state (it cannot be resumed)")
     return ckpt.train_state

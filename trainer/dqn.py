@@ -17,6 +17,7 @@ import torch
 
 from mission import N_ACTIONS, MissionEnv, Scenario
 from mission.encoder import mirror_actions, mirror_states, task_permutation_columns
+from mission.errors import InputError
 
 from .hyper import Hyper
 from .qnet import StackedQNet
@@ -35,7 +36,7 @@ def load_env_state(env: MissionEnv, st: dict) -> None:
     try:
         env.set_state({name: (json.loads(v) if name == "rng" else v.numpy()) for name, v in st.items()})
     except (KeyError, ValueError) as exc:
-        raise ValueError(f"checkpoint env state does not fit this environment: {exc}") from None
+        raise InputError(f"checkpoint env state does not fit this environment: {exc}") from None
 
 
 def double_dqn_target(policy: StackedQNet, target: StackedQNet, rewards: torch.Tensor, next_obs: torch.Tensor,

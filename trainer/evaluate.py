@@ -11,6 +11,7 @@ import torch
 
 from mission import MissionEnv, Scenario, sample_missions
 from mission.baselines import Policy, random_policy, planner_policy, run_missions, summarize
+from mission.errors import InputError
 
 from .qnet import StackedQNet
 
@@ -33,10 +34,10 @@ def greedy_policy(qnet: StackedQNet) -> Policy:
 def eval_missions(s: Scenario, n: int, split: str = "test"):
     """The fixed held-out missions of a scenario: ``test`` (eval.json) or ``valid`` (during training)."""
     if n < 1:
-        raise ValueError(f"missions must be >= 1, got {n}")
+        raise InputError(f"missions must be >= 1, got {n}")
     seeds = {"test": EVAL_SEED, "valid": VALID_SEED}
     if split not in seeds:
-        raise ValueError(f"unknown mission split {split!r}; choose test or valid")
+        raise InputError(f"unknown mission split {split!r}; choose test or valid")
     return sample_missions(s, n, np.random.default_rng(seeds[split]))
 
 

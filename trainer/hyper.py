@@ -2,7 +2,7 @@
 
 Two profiles give the defaults:
 
-* ``paper`` — the paper's loop and numbers (SPEC §7): one mission at a time, one update
+* ``paper`` — the paper's loop and numbers (docs/trainer.md, "The algorithm"): one mission at a time, one update
   per step, target sync every 8000 updates, exploration 0.5 falling by 3e-6 per step to
   0.15. Faithful, and slow: tens of thousands of episodes.
 * ``fast`` — the same algorithm tuned to reach the planner here in about a minute: many
@@ -17,6 +17,8 @@ import argparse
 import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
+
+from mission.errors import InputError
 
 
 AUGMENT = ("off", "tasks", "mirror", "both", "auto")
@@ -65,7 +67,7 @@ class Hyper:
 
     def validate(self) -> None:
         def fail(name: str, why: str) -> None:
-            raise ValueError(f"hyperparameter {name.replace('_', '-')}: {why} (got {getattr(self, name)!r})")
+            raise InputError(f"hyperparameter {name.replace('_', '-')}: {why} (got {getattr(self, name)!r})")
 
         for name in ("num_envs", "batch_size", "buffer_size", "psi", "target_sync", "threads", "window", "eval_missions",
                      "final_eval_missions"):
@@ -119,7 +121,7 @@ class Hyper:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = set(data) - known
         if unknown:
-            raise ValueError(f"unknown hyperparameter(s): {', '.join(sorted(unknown))}")
+            raise InputError(f"unknown hyperparameter(s): {', '.join(sorted(unknown))}")
         return cls(**data)
 
 
@@ -164,7 +166,7 @@ def add_hyper_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("hyperparameters (defaults: --profile fast; paper values in brackets)")
     g.add_argument("--profile", choices=sorted(PROFILES), default=None,
                    help="the defaults of every hyperparameter below: 'fast' (tuned here), 'wide' (fast with wider nets "
-                        "for random task cells) or 'paper' (SPEC §7) (default: fast)")
+                        "for random task cells) or 'paper' (the paper's numbers, docs/trainer.md) (default: fast)")
     fast, paper = PROFILES["fast"], PROFILES["paper"]
     for f in dataclasses.fields(Hyper):
         flag = "--" + f.name.replace("_", "-")

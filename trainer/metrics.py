@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mission.errors import InputError
+
 COLUMNS = ("episodes", "env_steps", "updates", "success_rate", "mean_steps", "mean_energy_left", "loss",
            "exploration", "wall_time_s", "greedy_success_rate", "greedy_mean_steps")
 
@@ -93,5 +95,5 @@ def read_metrics(path: Path) -> list[dict]:
     with open(path, newline="") as f:
         reader = csv.DictReader(f)
         if reader.fieldnames is None or "success_rate" not in reader.fieldnames:
-            raise ValueError(f"{path} is not a modn metrics.csv")
+            raise InputError(f"{path} is not a modn metrics.csv")
         return list(reader)

@@ -5,7 +5,7 @@ tensors and run in one batched matmul (``torch.baddbmm``) instead of K small cal
 
 Weight layout of :meth:`numpy_weights`: for layer i = 0, 1, 2, ``w{i}`` shaped
 (K, in, out) and ``b{i}`` shaped (K, out); y = relu(x @ w0 + b0) ..., the last layer
-linear with out = 10 Q-values. (The bundle's ``weights.npz`` splits these per drone,
+linear with out = N_ACTIONS (10) Q-values. (The bundle's ``weights.npz`` splits these per drone,
 ``d{k}/w{i}``, so a drone can load only its own network: docs/export.md.)
 """
 from __future__ import annotations
@@ -16,9 +16,11 @@ import numpy as np
 import torch
 from torch import nn
 
+from mission import N_ACTIONS
+
 
 class StackedQNet(nn.Module):
-    def __init__(self, n_drones: int, obs_size: int, hidden: tuple[int, ...] = (64, 64), n_actions: int = 10):
+    def __init__(self, n_drones: int, obs_size: int, hidden: tuple[int, ...] = (64, 64), n_actions: int = N_ACTIONS):
         super().__init__()
         self.n_drones, self.obs_size, self.hidden, self.n_actions = n_drones, obs_size, tuple(hidden), n_actions
         sizes = (obs_size, *hidden, n_actions)

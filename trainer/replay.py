@@ -2,12 +2,14 @@
 
 Every drone owns its transitions (its own action and its own reward) and samples its own
 minibatch independently, as K separate DQNs would. The observation is global and
-identical for every drone (SPEC §6), so the obs and next-obs columns are stored once and
+identical for every drone (docs/mission.md, "The encoder and its symmetries"), so the obs and next-obs columns are stored once and
 shared; ``sample`` gathers one (K, B) block of indices for all drones in one go.
 """
 from __future__ import annotations
 
 import numpy as np
+
+from mission.errors import InputError
 
 
 class Replay:
@@ -51,7 +53,7 @@ class Replay:
 
     def load_state(self, st: dict) -> None:
         if st["capacity"] != self.capacity:
-            raise ValueError(f"replay capacity {st['capacity']} in the checkpoint differs from {self.capacity}")
+            raise InputError(f"replay capacity {st['capacity']} in the checkpoint differs from {self.capacity}")
         n = st["size"]
         for name in ("obs", "next_obs", "actions", "rewards", "terminated"):
             getattr(self, name)[:n] = st[name]

@@ -190,3 +190,22 @@ def test_clip_to_grid_is_what_the_environment_flies():
     assert np.all(in_grid_mask(s, a.pos)[np.arange(64)[:, None], np.arange(4), clipped])
     a.step(acts), b.step(clipped)
     assert np.array_equal(a.pos, b.pos) and np.allclose(a.battery, b.battery)
+
+
+def test_user_input_errors_are_input_errors(tmp_path):
+    """Everything a user can get wrong in mission/ raises mission.errors.InputError (a ValueError)."""
+    from mission.errors import InputError
+    from mission.missions import read_mission_file
+    from mission.baselines import baseline
+
+    assert issubclass(InputError, ValueError)
+    bad_file = tmp_path / "m.json"
+    bad_file.write_text("{}")
+    cases = [lambda: Scenario(grid_size=1), lambda: Scenario(airframe={"mass_kg": -1.0}),
+             lambda: Scenario.from_json("{"), lambda: Scenario.from_dict({"wings": 3}),
+             lambda: presets.get("no-such-preset"), lambda: presets.apply_overrides(Scenario(), ["battery"]),
+             lambda: read_mission_file(bad_file), lambda: read_mission_file(tmp_path / "missing.json"),
+             lambda: baseline(Scenario(), "greedy", missions=1)]
+    for case in cases:
+        with pytest.raises(InputError):
+            case()

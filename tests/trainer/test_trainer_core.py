@@ -10,6 +10,7 @@ import torch
 from torch import nn
 
 from mission import presets
+from mission.errors import InputError
 from trainer.dqn import DQNTrainer, double_dqn_target, td_loss
 from trainer.hyper import PROFILES, Hyper
 from trainer.qnet import StackedQNet
@@ -139,7 +140,7 @@ def test_exploration_schedule_paper_profile():
     ({"hidden": ()}, "hidden"), ({"augment": "sideways"}, "augment"), ({"precision": "fp16"}, "precision"), ({"stop_success": 1.0}, "stop-success"), ({"buffer_size": 10}, "buffer-size"),
 ])
 def test_bad_hyperparameters_are_refused_by_name(change, word):
-    with pytest.raises(ValueError, match=word):
+    with pytest.raises(InputError, match=word):
         dataclasses.replace(Hyper(), **change)
 
 

@@ -13,6 +13,7 @@ import pytest
 import torch
 
 from mission import presets
+from mission.errors import InputError
 from trainer.checkpoint import CHECKPOINT_SCHEMA, load_checkpoint
 from trainer.evaluate import EVAL_SEED, eval_missions, greedy_policy
 from trainer.hyper import PROFILES
@@ -79,28 +80,28 @@ def test_resume_is_exact(tmp_path, augment):
 
 def test_resume_refuses_new_training_hyperparameters(tmp_path):
     train(tmp_path / "r", TINY, HYPER, Budget(env_steps=100), progress=False)
-    with pytest.raises(ValueError, match="--lr"):
+    with pytest.raises(InputError, match="--lr"):
         train(tmp_path / "r", None, None, Budget(env_steps=200), resume=True, given_hyper={"lr": 0.5}, progress=False)
-    with pytest.raises(ValueError, match="already holds a training run"):
+    with pytest.raises(InputError, match="already holds a training run"):
         train(tmp_path / "r", TINY, HYPER, Budget(env_steps=100), progress=False)
 
 
 def test_checkpoint_of_another_scenario_or_schema_or_corrupt_is_refused(tmp_path):
     train(tmp_path / "r", TINY, HYPER, Budget(env_steps=100), progress=False)
-    with pytest.raises(ValueError, match="differs from the given scenario .* in: battery"):
+    with pytest.raises(InputError, match="differs from the given scenario .* in: battery"):
         load_checkpoint(tmp_path / "r", scenario=TINY.replace(battery=1200.0))
-    with pytest.raises(ValueError, match="differs"):
+    with pytest.raises(InputError, match="differs"):
         train(tmp_path / "r", presets.get("paper-fixed"), None, Budget(env_steps=200), resume=True, progress=False)
     path = tmp_path / "r" / "checkpoints" / "latest.pt"
     doc = torch.load(path, weights_only=True)
     doc["schema_version"] = CHECKPOINT_SCHEMA + 1
     torch.save(doc, tmp_path / "future.pt")
-    with pytest.raises(ValueError, match="schema version"):
+    with pytest.raises(InputError, match="schema version"):
         load_checkpoint(tmp_path / "future.pt")
     (tmp_path / "broken.pt").write_bytes(path.read_bytes()[:1000])
-    with pytest.raises(ValueError, match="not a readable modn checkpoint"):
+    with pytest.raises(InputError, match="not a readable modn checkpoint"):
         load_checkpoint(tmp_path / "broken.pt")
-    with pytest.raises(ValueError, match="has no checkpoint"):
+    with pytest.raises(InputError, match="has no checkpoint"):
         load_checkpoint(tmp_path)
 
 
