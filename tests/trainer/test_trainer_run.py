@@ -117,16 +117,18 @@ def test_eval_missions_are_held_out_and_fixed():
 
 def test_sigterm_saves_a_checkpoint_that_resumes(tmp_path):
     run = tmp_path / "r"
-    cmd = [sys.executable, "-m", "modn", "train", "--scenario", "tiny", "--out", str(run), "--time-budget", "60",
+    # the budget only has to outlast the wait below (SIGTERM ends the run); the deadline is a hang
+    # guard, not a speed bound: on a loaded machine the interpreter and torch alone take ~20 s to load
+    cmd = [sys.executable, "-m", "modn", "train", "--scenario", "tiny", "--out", str(run), "--time-budget", "600",
            "--no-progress", "--checkpoint-every-s", "1000"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 30
+        deadline = time.monotonic() + 180
         while not (run / "metrics.csv").exists() or len(read_metrics(run / "metrics.csv")) < 1:
             assert time.monotonic() < deadline and proc.poll() is None, proc.stderr.read() if proc.poll() else "slow"
             time.sleep(0.2)
         proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=30)
+        out, err = proc.communicate(timeout=180)
     finally:
         if proc.poll() is None:
             proc.kill()
