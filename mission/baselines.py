@@ -17,7 +17,7 @@ import numpy as np
 
 from .env import MissionEnv
 from .errors import InputError
-from .grid import N_ACTIONS, Action, step_towards
+from .grid import Action, step_towards
 from .missions import Missions, sample_missions
 from .scenario import Scenario
 
@@ -26,7 +26,7 @@ Policy = Callable[[MissionEnv], np.ndarray]
 
 def random_policy(rng: np.random.Generator) -> Policy:
     def act(env: MissionEnv) -> np.ndarray:
-        return rng.integers(0, N_ACTIONS, size=(env.num_envs, env.scenario.n_drones))
+        return rng.integers(0, len(Action), size=(env.num_envs, env.scenario.n_drones))
     return act
 
 

@@ -30,7 +30,7 @@ class Missions:
         return Missions(self.task_xy[idx], self.lengths[idx])
 
     def check(self, s: Scenario) -> None:
-        """Raise InputError naming what does not fit the scenario."""
+        """Raise ValueError naming what does not fit the scenario."""
         if self.task_xy.ndim != 3 or self.task_xy.shape[1:] != (s.n_tasks, 2):
             raise InputError(f"missions: task cells must be shaped (M, {s.n_tasks}, 2), got {self.task_xy.shape}")
         if self.lengths.shape != self.task_xy.shape[:2]:

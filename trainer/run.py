@@ -117,7 +117,7 @@ def train(run_dir: str | os.PathLike, scenario: Scenario | None, hyper: Hyper | 
         hyper = _check_resume_hyper(Hyper.from_dict(ckpt.hyper), given_hyper or {})
     else:
         if scenario is None or hyper is None:
-            raise InputError("a new run needs a scenario and hyperparameters")
+            raise ValueError("a new run needs a scenario and hyperparameters")
         if ckpt_file.exists():
             raise InputError(f"{run_dir} already holds a training run; use --resume to continue it or choose another --out")
         (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
