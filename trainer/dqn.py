@@ -5,8 +5,9 @@ the E transitions into the replay, then ``replay_ratio * E`` gradient steps (fra
 carry over), each on an independent minibatch per drone, all K drones in one batched
 forward/backward. Optionally (``augment``) each sampled minibatch is also passed through
 two exact symmetries of the world (task slots shuffled, grid mirrored across its
-diagonal), both mapped by mission.encoder (docs/trainer.md, "Symmetry augmentation"). Every piece of state lives here so a checkpoint can hold all of it and a
-resumed run continues bit for bit.
+diagonal), both mapped by mission.encoder (docs/trainer.md, "Symmetry augmentation").
+Every piece of state lives here so a checkpoint can hold all of it and a resumed run
+continues bit for bit.
 """
 from __future__ import annotations
 
