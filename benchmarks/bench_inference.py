@@ -16,9 +16,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from export.bench_report import MACHINE_NOTE, _versions  # noqa: E402
+from bench.bench_report import MACHINE_NOTE, _versions  # noqa: E402
 from export.bundle_writer import export_untrained  # noqa: E402
-from export.inference_bench import RUNTIMES, cold_start, measure_latency  # noqa: E402
+from bench.inference_bench import RUNTIMES, cold_start, measure_latency  # noqa: E402
 from mission import presets  # noqa: E402
 
 

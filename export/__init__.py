@@ -1,1 +1,1 @@
-"""Checkpoint -> self-describing bundle, parity checks and the inference benchmark."""
+"""Checkpoint -> self-describing bundle: manifest, weights, ONNX graphs and parity checks (docs/export.md)."""

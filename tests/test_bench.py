@@ -6,10 +6,10 @@ import math
 
 import pytest
 
-from export.bench_report import markdown
+from bench.bench_report import markdown
 from export.bundle_writer import export_untrained
-from export.inference_bench import RUNTIMES, measure_latency
-from export.power_profiles import PROFILES, PowerProfile, decision_energy, parse_profile, profile_by_name
+from bench.inference_bench import RUNTIMES, measure_latency
+from bench.power_profiles import PROFILES, PowerProfile, decision_energy, parse_profile, profile_by_name
 from mission import presets
 from modn.cli import main
 

@@ -33,7 +33,7 @@ def add_arguments(p) -> None:
 
 
 def _profiles(texts: list[str]):
-    from export.power_profiles import PROFILES, parse_profile, profile_by_name
+    from bench.power_profiles import PROFILES, parse_profile, profile_by_name
 
     if not texts:
         return PROFILES
@@ -47,7 +47,7 @@ def _write(path: Path, text: str) -> None:
 
 
 def run(args) -> int:
-    from export.bench_report import bench_default, markdown, plot, run_bench
+    from bench.bench_report import bench_default, markdown, plot, run_bench
 
     if args.repeats < 10:
         raise ValueError(f"--repeats must be >= 10, got {args.repeats}")

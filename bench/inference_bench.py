@@ -69,7 +69,7 @@ def decision_functions(bundle: Path, drone: int = 0) -> dict[str, dict[str, Call
     fns["numpy"] = {"one": lambda st: one.act(encode(s, *st)),
                     "fleet": lambda st: fleet.act_fleet(encode(s, *st))[:, 0]}
 
-    from .onnx_graphs import load_bundle_onnx, ort_session
+    from export.onnx_graphs import load_bundle_onnx, ort_session
     m = fleet.manifest
     s_one = ort_session(load_bundle_onnx(bundle, m, m["onnx"]["drones"][drone]["file"]))
     s_fleet = ort_session(load_bundle_onnx(bundle, m, m["onnx"]["fleet"]["file"]))

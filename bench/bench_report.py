@@ -40,7 +40,7 @@ def _versions() -> dict:
 def default_bundle(scenario: Scenario, workdir: Path) -> Path:
     """No bundle given: export freshly initialised networks of the trainer's default
     architecture for ``scenario`` (latency does not depend on the weights' values)."""
-    from .bundle_writer import export_untrained
+    from export.bundle_writer import export_untrained
 
     out = Path(workdir) / f"untrained-{scenario.name}"
     export_untrained(scenario, out, seed=0)
