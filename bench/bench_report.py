@@ -15,6 +15,7 @@ import numpy as np
 
 from mission import Scenario
 from mission.baselines import baseline
+from mission.errors import InputError
 from onboard.bundle import read_manifest
 
 from .inference_bench import RUNTIMES, cold_start, measure_latency, model_bytes
@@ -23,7 +24,7 @@ from .power_profiles import PROFILES, decision_energy
 MACHINE_NOTE = "shared machine: 2 cores, other engineers' jobs running at the same time"
 
 
-def _versions() -> dict:
+def machine_versions() -> dict:
     import onnxruntime
     import torch
 
@@ -53,7 +54,7 @@ def run_bench(bundle: Path, drone: int = 0, repeats: int = 2000, cold_runs: int 
     manifest = read_manifest(bundle)
     s = Scenario.from_dict(manifest["scenario"])
     if not 0 <= drone < s.n_drones:
-        raise ValueError(f"--drone must be in [0, {s.n_drones - 1}], got {drone}")
+        raise InputError(f"--drone must be in [0, {s.n_drones - 1}], got {drone}")
     latency = measure_latency(bundle, drone=drone, repeats=repeats)
     cold = {rt: cold_start(bundle, rt, drone=drone, runs=cold_runs) for rt in RUNTIMES}
     sizes = model_bytes(bundle, drone)
@@ -70,7 +71,7 @@ def run_bench(bundle: Path, drone: int = 0, repeats: int = 2000, cold_runs: int 
         "bundle": str(bundle), "bundle_source": bundle_note,
         "scenario": s.name, "n_drones": s.n_drones, "drone": drone,
         "network": f"{net['obs_size']}-{'-'.join(map(str, net['hidden']))}-{net['n_actions']} {net['dtype']}",
-        "machine": _versions(),
+        "machine": machine_versions(),
         "protocol": (f"{repeats} timed decisions per runtime and kind, in 10 interleaved rounds, each call timed alone; "
                      f"decision = mission.encoder.encode + forward + argmax at batch 1, single thread; "
                      f"cold start = fresh process, median of {cold_runs}"),

@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 from mission import Scenario
+from mission.errors import InputError
 
 
 @dataclass(frozen=True)
@@ -28,9 +29,9 @@ class PowerProfile:
 
     def validate(self) -> None:
         if not (self.active_w > 0 and self.idle_w >= 0 and self.speed_factor > 0):
-            raise ValueError(f"power profile {self.name!r}: need active_w > 0, idle_w >= 0, speed_factor > 0")
+            raise InputError(f"power profile {self.name!r}: need active_w > 0, idle_w >= 0, speed_factor > 0")
         if self.idle_w > self.active_w:
-            raise ValueError(f"power profile {self.name!r}: idle_w ({self.idle_w}) exceeds active_w ({self.active_w})")
+            raise InputError(f"power profile {self.name!r}: idle_w ({self.idle_w}) exceeds active_w ({self.active_w})")
 
 
 PROFILES: tuple[PowerProfile, ...] = (
@@ -59,7 +60,7 @@ def profile_by_name(name: str) -> PowerProfile:
     for p in PROFILES:
         if p.name == name:
             return p
-    raise ValueError(f"unknown power profile {name!r}; known: {', '.join(p.name for p in PROFILES)}")
+    raise InputError(f"unknown power profile {name!r}; known: {', '.join(p.name for p in PROFILES)}")
 
 
 def parse_profile(text: str) -> PowerProfile:
@@ -68,7 +69,7 @@ def parse_profile(text: str) -> PowerProfile:
         name, values = text.split("=", 1)
         active, idle, speed = (float(v) for v in values.split(","))
     except ValueError:
-        raise ValueError(f"--profile {text!r} must look like NAME=ACTIVE_W,IDLE_W,SPEED_FACTOR, e.g. myboard=5,2,3") from None
+        raise InputError(f"--profile {text!r} must look like NAME=ACTIVE_W,IDLE_W,SPEED_FACTOR, e.g. myboard=5,2,3") from None
     p = PowerProfile(name.strip(), active, idle, speed, source="given on the command line", estimate="user-given")
     p.validate()
     return p

@@ -14,12 +14,10 @@ import sys
 import tempfile
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from bench.bench_report import MACHINE_NOTE, _versions  # noqa: E402
-from export.bundle_writer import export_untrained  # noqa: E402
-from bench.inference_bench import RUNTIMES, cold_start, measure_latency  # noqa: E402
-from mission import presets  # noqa: E402
+from bench.bench_report import MACHINE_NOTE, machine_versions
+from bench.inference_bench import RUNTIMES, cold_start, measure_latency
+from export.bundle_writer import export_untrained
+from mission import presets
 
 
 def main() -> int:
@@ -28,7 +26,7 @@ def main() -> int:
     p.add_argument("--repeats", type=int, default=5000, help="timed decisions per runtime and kind")
     p.add_argument("--cold-runs", type=int, default=7, help="fresh processes per runtime for the cold start")
     args = p.parse_args()
-    v = _versions()
+    v = machine_versions()
     print(f"{v['cpu']}, {v['cores']} cores; Python {v['python']}, numpy {v['numpy']}, onnxruntime {v['onnxruntime']}, "
           f"torch {v['torch']}; {MACHINE_NOTE}.\n")
     print("| scenario (K, obs) | runtime | one drone median µs | p99 µs | fleet median µs | p99 µs | vs numpy (one / fleet) "

@@ -26,14 +26,12 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import common as M
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from mission.encoder import encode  # noqa: E402
-from mission.geo import cell_to_ned  # noqa: E402
-from onboard.clock import SimClock  # noqa: E402
-from onboard.link import Link  # noqa: E402
-from onboard.loop import Agent, AgentConfig, Phase  # noqa: E402
-from onboard.runtime import load_bundle  # noqa: E402
+from mission.encoder import encode
+from mission.geo import cell_to_ned
+from onboard.clock import SimClock
+from onboard.link import Link
+from onboard.loop import Agent, AgentConfig, Phase
+from onboard.runtime import load_bundle
 
 SCENARIOS = ("paper-fixed", "density-10", "grid-8")
 
@@ -93,7 +91,9 @@ def bench_scenario(bundle: Path, decisions: int, rng: np.random.Generator) -> di
     s = rt.scenario
     link = Link(0, s.n_drones, "udpin:127.0.0.1:0", clock=SimClock(1.0))
     radio = Radio(link.address, s)
-    agent = Agent(rt, 0, link, None, AgentConfig(max_steps=10**9, start_at=0.0))
+    # one setpoint per step: the stream would fall due at the next step boundary, where the
+    # decision comes first, so only the decisions are timed, not the setpoint stream
+    agent = Agent(rt, 0, link, None, AgentConfig(max_steps=10**9, start_at=0.0, setpoints_per_step=1))
     dt = s.step_seconds
     # warm up: connect (board, every vehicle), then put the agent straight into its mission
     radio.sock.sendto(radio.telemetry(1.0, np.tile(s.base_xy, (s.n_drones, 1)), 0, True), link.address)
@@ -115,7 +115,6 @@ def bench_scenario(bundle: Path, decisions: int, rng: np.random.Generator) -> di
         totals.append(time.perf_counter() - t0)
         if agent.phase is not Phase.MISSION:
             raise RuntimeError(f"agent left the mission: {agent.reason}")
-        agent._next_setpoint = float("inf")  # time only the decisions, not the setpoint stream
         radio.drain()
     # each stage alone, on the last state
     state = agent.world.observe(link, link.clock.now())

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from mission import N_ACTIONS, Scenario
+from mission.errors import InputError
 from mission.encoder import obs_size
 from onboard.bundle import BUNDLE_FORMAT, MANIFEST, WEIGHTS, array_digest, array_key, sha256_file
 
@@ -44,15 +45,15 @@ def _json_default(o: Any):
 
 def _check_network(s: Scenario, qnet) -> dict[str, np.ndarray]:
     if qnet.n_drones != s.n_drones:
-        raise ValueError(f"the network has {qnet.n_drones} drones, scenario {s.name!r} has {s.n_drones}")
+        raise InputError(f"the network has {qnet.n_drones} drones, scenario {s.name!r} has {s.n_drones}")
     if qnet.obs_size != obs_size(s):
-        raise ValueError(f"the network reads {qnet.obs_size} inputs, scenario {s.name!r} encodes {obs_size(s)}")
+        raise InputError(f"the network reads {qnet.obs_size} inputs, scenario {s.name!r} encodes {obs_size(s)}")
     if qnet.n_actions != N_ACTIONS:
-        raise ValueError(f"the network has {qnet.n_actions} outputs, mission has {N_ACTIONS} actions")
+        raise InputError(f"the network has {qnet.n_actions} outputs, mission has {N_ACTIONS} actions")
     weights = qnet.numpy_weights()
     bad = [k for k, a in weights.items() if not np.isfinite(a).all()]
     if bad:
-        raise ValueError(f"the network holds NaN or inf weights in {', '.join(bad)}; refusing to export it")
+        raise InputError(f"the network holds NaN or inf weights in {', '.join(bad)}; refusing to export it")
     return weights
 
 
@@ -65,7 +66,10 @@ def _write_files(tmp: Path, s: Scenario, qnet, weights: dict[str, np.ndarray]):
 
     graphs = {FLEET_ONNX: fleet_onnx(qnet)} | {drone_onnx_name(k): drone_onnx(qnet, k) for k in range(K)}
     for name, data in graphs.items():
-        check_onnx_bytes(data, name)  # onnx.checker full check before it is ever written
+        try:  # onnx.checker full check before it is ever written
+            check_onnx_bytes(data, name)
+        except InputError as exc:  # a graph we just built is wrong: our bug, not the user's input
+            raise RuntimeError(f"the exporter built an invalid graph: {exc}") from exc
         (tmp / name).write_bytes(data)
     onnx_info = {
         "opset": OPSET,
@@ -94,9 +98,9 @@ def _is_bundle(path: Path) -> bool:
 def _place(tmp: Path, out: Path, force: bool) -> None:
     if out.exists():
         if not force:
-            raise ValueError(f"{out} already exists; pass --force to replace it")
+            raise InputError(f"{out} already exists; pass --force to replace it")
         if not (_is_bundle(out) or (out.is_dir() and not any(out.iterdir()))):
-            raise ValueError(f"{out} exists and is not a modn bundle; refusing to replace it")
+            raise InputError(f"{out} exists and is not a modn bundle; refusing to replace it")
         old = out.with_name(f".{out.name}.old-{os.getpid()}")
         out.rename(old)
         tmp.rename(out)
@@ -114,10 +118,10 @@ def export_bundle(scenario: Scenario, qnet, out_dir, provenance: dict[str, Any] 
     """
     out = Path(out_dir)
     if parity_states < 1:
-        raise ValueError(f"parity_states must be >= 1, got {parity_states}")
+        raise InputError(f"parity_states must be >= 1, got {parity_states}")
     weights = _check_network(scenario, qnet)
     if out.exists() and not force:
-        raise ValueError(f"{out} already exists; pass --force to replace it")
+        raise InputError(f"{out} already exists; pass --force to replace it")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
     umask = os.umask(0)
@@ -132,7 +136,7 @@ def export_bundle(scenario: Scenario, qnet, out_dir, provenance: dict[str, Any] 
         manifest["parity"] = run_parity(qnet, tmp, manifest, n_states=parity_states, seed=seed)
         if not manifest["parity"]["passed"]:
             failed = {k: v for k, v in manifest["parity"]["runtimes"].items() if not v["passed"]}
-            raise ValueError(f"parity check failed, bundle not written: {json.dumps(failed)}")
+            raise RuntimeError(f"parity check failed, bundle not written: {json.dumps(failed)}")
         _write_manifest(tmp, manifest)
         _place(tmp, out, force)
     finally:
@@ -148,13 +152,13 @@ def export_run(run_dir, out_dir, checkpoint=None, **kwargs) -> dict[str, Any]:
 
     run = Path(run_dir)
     if not run.is_dir():
-        raise ValueError(f"run directory {run} does not exist")
+        raise InputError(f"run directory {run} does not exist")
     path = run
     if checkpoint is not None:
         candidates = [Path(checkpoint), run / checkpoint, run / "checkpoints" / checkpoint]
         path = next((c for c in candidates if c.is_file()), None)
         if path is None:
-            raise ValueError(f"checkpoint {checkpoint} not found (looked in ., {run}, {run / 'checkpoints'})")
+            raise InputError(f"checkpoint {checkpoint} not found (looked in ., {run}, {run / 'checkpoints'})")
     ckpt = load_checkpoint(path)
     provenance = {"run_dir": str(run.resolve()), "checkpoint": str(ckpt.path)} | dict(ckpt.provenance or {})
     if ckpt.hyper:

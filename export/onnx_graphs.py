@@ -21,6 +21,8 @@ import onnx
 import torch
 from torch import nn
 
+from mission.errors import InputError
+
 OPSET = 17
 INPUT, OUTPUT = "obs", "q"
 
@@ -87,15 +89,15 @@ def check_onnx_bytes(data: bytes, what: str) -> onnx.ModelProto:
     try:
         model = onnx.load_model_from_string(data)
     except Exception as exc:  # protobuf's DecodeError and friends
-        raise ValueError(f"{what}: not a valid ONNX model ({exc})") from None
+        raise InputError(f"{what}: not a valid ONNX model ({exc})") from None
     for tensor in model.graph.initializer:
         if tensor.data_location == onnx.TensorProto.EXTERNAL or len(tensor.external_data):
-            raise ValueError(f"{what}: initializer {tensor.name!r} uses external data; "
+            raise InputError(f"{what}: initializer {tensor.name!r} uses external data; "
                              "bundle graphs must embed their weights")
     try:
         onnx.checker.check_model(model, full_check=True)
     except onnx.checker.ValidationError as exc:
-        raise ValueError(f"{what}: fails onnx.checker: {exc}") from None
+        raise InputError(f"{what}: fails onnx.checker: {exc}") from None
     return model
 
 
@@ -103,7 +105,7 @@ def load_checked_onnx(path: Path) -> onnx.ModelProto:
     """Open a bundle graph without ever following external-data references."""
     path = Path(path)
     if not path.is_file():
-        raise ValueError(f"{path}: no such ONNX file")
+        raise InputError(f"{path}: no such ONNX file")
     return check_onnx_bytes(path.read_bytes(), str(path))
 
 

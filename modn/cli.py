@@ -1,6 +1,10 @@
 """`modn`: one command line for the whole flow. Each subcommand lives in its own module
 under ``modn/commands`` and is imported only when it runs, so ``modn onboard`` never
-loads torch."""
+loads torch.
+
+Errors (docs/architecture.md, "Errors"): only ``mission.errors.InputError`` -- input the
+user got wrong -- becomes ``modn: error: ...`` with exit status 2, like argparse's own
+errors. Any other exception is a bug in modn and keeps its traceback (exit status 1)."""
 from __future__ import annotations
 
 import argparse
@@ -24,10 +28,6 @@ COMMANDS = {
 }
 
 
-class CommandError(Exception):
-    """A user error: printed as `modn: error: ...`, exit status 2."""
-
-
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     """Only the subcommand being run is imported (its flags may need heavy modules: the
     trainer's need torch); the others appear in `modn --help` by name and one-line help."""
@@ -47,6 +47,7 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from mission.errors import InputError
     from modn.alloc import tune_malloc
 
     tune_malloc()
@@ -55,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args._run(args) or 0)
-    except (CommandError, ValueError, FileNotFoundError) as exc:
+    except InputError as exc:
         args._parser.error(str(exc))  # exits 2 with the usage line and the message
     except KeyboardInterrupt:
         print("modn: interrupted", file=sys.stderr)

@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from mission.errors import InputError
+
 BUNDLE_FORMAT = "modn-policy-bundle"
 SCHEMA_VERSION = 1
 MANIFEST = "manifest.json"
@@ -33,8 +35,9 @@ _ZIP_MAGIC = b"PK\x03\x04"
 _NPY_MAGIC = b"\x93NUMPY"
 
 
-class BundleError(ValueError):
-    """A bundle that must not be used: names the file and what is wrong with it."""
+class BundleError(InputError):
+    """A bundle that must not be used: names the file and what is wrong with it (a user
+    input error: the CLI prints it as `modn: error: ...`, docs/architecture.md "Errors")."""
 
 
 def array_key(drone: int, kind: str, layer: int) -> str:

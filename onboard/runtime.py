@@ -19,6 +19,7 @@ import numpy as np
 
 from mission import Scenario, action_table
 from mission.encoder import ENCODER_VERSION, layout, obs_size
+from mission.errors import InputError
 
 from .bundle import BundleError, load_drone_arrays, read_manifest
 
@@ -146,7 +147,7 @@ def load_bundle(path, drone: int | None = None, scenario: Scenario | None = None
         drones = tuple(range(own.n_drones))
     else:
         if isinstance(drone, bool) or not isinstance(drone, (int, np.integer)) or not 0 <= drone < own.n_drones:
-            raise ValueError(f"drone must be an index in [0, {own.n_drones - 1}], got {drone!r}")
+            raise InputError(f"drone must be an index in [0, {own.n_drones - 1}], got {drone!r}")
         drones = (int(drone),)
     arrays = load_drone_arrays(bundle, manifest, drones)
     return PolicyRuntime(manifest, own, drones, arrays)

@@ -16,6 +16,7 @@ import json
 import os
 from pathlib import Path
 
+from mission.errors import InputError
 from modn.scenario_args import add_scenario_args, scenario_from_args
 
 
@@ -50,9 +51,9 @@ def run(args) -> int:
     from bench.bench_report import bench_default, markdown, plot, run_bench
 
     if args.repeats < 10:
-        raise ValueError(f"--repeats must be >= 10, got {args.repeats}")
+        raise InputError(f"--repeats must be >= 10, got {args.repeats}")
     if args.cold_runs < 1:
-        raise ValueError(f"--cold-runs must be >= 1, got {args.cold_runs}")
+        raise InputError(f"--cold-runs must be >= 1, got {args.cold_runs}")
     profiles = _profiles(args.profile)
     options = dict(drone=args.drone, repeats=args.repeats, cold_runs=args.cold_runs, profiles=profiles)
     if args.bundle:

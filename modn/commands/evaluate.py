@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+from mission.errors import InputError
+
 
 def add_arguments(p) -> None:
     p.add_argument("run", metavar="RUN_DIR", help="training run directory (its latest checkpoint) or a checkpoint .pt file")
@@ -16,7 +18,7 @@ def run(args) -> int:
     from trainer.evaluate import evaluate
 
     if args.missions < 1:
-        raise ValueError(f"--missions must be >= 1, got {args.missions}")
+        raise InputError(f"--missions must be >= 1, got {args.missions}")
     ckpt = load_checkpoint(args.run)
     doc = evaluate(ckpt.scenario, ckpt.qnet, args.missions)
     doc.update({k: ckpt.provenance.get(k) for k in ("env_steps", "episodes", "wall_time_s", "seed")})

@@ -8,6 +8,8 @@ completed with every drone home and no reserve violation.
 """
 from __future__ import annotations
 
+from mission.errors import InputError
+
 
 def add_arguments(p) -> None:
     p.add_argument("--bundle", required=True, help="policy bundle folder (from `modn export`)")
@@ -45,7 +47,7 @@ def run(args) -> int:
         if args.scenario:
             other = presets.get(args.scenario)
             if other.to_dict() != scenario.to_dict():
-                raise ValueError(f"--mission {args.mission} is for scenario {scenario.name!r}, not --scenario {args.scenario!r}")
+                raise InputError(f"--mission {args.mission} is for scenario {scenario.name!r}, not --scenario {args.scenario!r}")
     elif args.scenario:
         scenario = presets.get(args.scenario)
     key = os.urandom(32) if args.sign else None

@@ -7,6 +7,8 @@ lands when the tasks are done or a failsafe fires. One JSON line per decision go
 """
 from __future__ import annotations
 
+from mission.errors import InputError
+
 
 def add_arguments(p) -> None:
     p.add_argument("--bundle", required=True, help="policy bundle folder (from `modn export`)")
@@ -40,7 +42,7 @@ def run(args) -> int:
     runtime = load_bundle(args.bundle, drone=args.drone)
     key = read_signing_key(args.signing_key) if args.signing_key else None
     if args.max_steps is not None and args.max_steps < 1:
-        raise ValueError(f"--max-steps must be >= 1, got {args.max_steps}")
+        raise InputError(f"--max-steps must be >= 1, got {args.max_steps}")
     connect = args.connect or f"udpin:127.0.0.1:{14551 + args.drone}"
     link = Link(args.drone, runtime.scenario.n_drones, connect, signing_key=key, clock=SimClock(args.speed))
     log = DecisionLog(args.log)

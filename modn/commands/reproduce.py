@@ -4,6 +4,8 @@ seeds, beside random play, the planner and the paper's claim) and the training-c
 Finished runs under DIR are reused, so an interrupted study continues where it stopped."""
 from __future__ import annotations
 
+from mission.errors import InputError
+
 
 def add_arguments(p) -> None:
     from trainer.studies import STUDIES
@@ -33,16 +35,16 @@ def run(args) -> int:
     budget = args.budget if args.budget is not None else (10.0 if args.quick else 120.0)
     missions = args.missions if args.missions is not None else (100 if args.quick else 500)
     if seeds < 1:
-        raise ValueError(f"--seeds must be >= 1, got {seeds}")
+        raise InputError(f"--seeds must be >= 1, got {seeds}")
     if not budget > 0:
-        raise ValueError(f"--budget must be > 0 seconds, got {budget}")
+        raise InputError(f"--budget must be > 0 seconds, got {budget}")
     if missions < 1:
-        raise ValueError(f"--missions must be >= 1, got {missions}")
+        raise InputError(f"--missions must be >= 1, got {missions}")
     if args.only:
         known = {v.name for v in study.variants}
         unknown = [o for o in args.only if o not in known]
         if unknown:
-            raise ValueError(f"unknown variant(s) {', '.join(unknown)} of study {study.name}; variants: {', '.join(sorted(known))}")
+            raise InputError(f"unknown variant(s) {', '.join(unknown)} of study {study.name}; variants: {', '.join(sorted(known))}")
         study = dataclasses.replace(study, variants=tuple(v for v in study.variants if v.name in args.only))
     if args.set:
         from mission.presets import apply_overrides

@@ -12,6 +12,7 @@ import signal
 import sys
 import threading
 
+from mission.errors import InputError
 from modn.scenario_args import add_scenario_args, scenario_from_args
 
 DEFAULT_REPORT = "sitl_report.json"
@@ -59,7 +60,7 @@ def parse_endpoint(text: str) -> tuple[str, int]:
     if len(parts) == 1:
         parts = ["127.0.0.1"] + parts
     if len(parts) != 2 or not parts[1].isdigit() or not 0 < int(parts[1]) < 65536:
-        raise ValueError(f"--out/--bind {text!r}: expected udp:HOST:PORT, HOST:PORT or PORT (port 1..65535)")
+        raise InputError(f"--out/--bind {text!r}: expected udp:HOST:PORT, HOST:PORT or PORT (port 1..65535)")
     return parts[0] or "127.0.0.1", int(parts[1])
 
 
@@ -76,13 +77,13 @@ def parse_rates(items: list[str]) -> dict[int, float]:
         name, eq, hz = item.partition("=")
         mid = getattr(mavlink, f"MAVLINK_MSG_ID_{name.strip().upper()}", None)
         if not eq or mid not in DEFAULT_RATES_HZ:
-            raise ValueError(f"--rate {item!r}: expected MESSAGE=HZ with MESSAGE one of {', '.join(streamed)}")
+            raise InputError(f"--rate {item!r}: expected MESSAGE=HZ with MESSAGE one of {', '.join(streamed)}")
         try:
             value = float(hz)
         except ValueError:
-            raise ValueError(f"--rate {item!r}: {hz!r} is not a number") from None
+            raise InputError(f"--rate {item!r}: {hz!r} is not a number") from None
         if not 0 <= value <= 1000:
-            raise ValueError(f"--rate {item!r}: the rate must be in [0, 1000] Hz")
+            raise InputError(f"--rate {item!r}: the rate must be in [0, 1000] Hz")
         rates[mid] = value
     return rates
 
@@ -98,13 +99,13 @@ def _check_writable(path: str) -> None:
         with tempfile.NamedTemporaryFile(dir=folder, prefix=".sitl-check-"):
             pass
     except OSError as exc:
-        raise ValueError(f"--report {path}: cannot write in {folder} ({exc.strerror})") from None
+        raise InputError(f"--report {path}: cannot write in {folder} ({exc.strerror})") from None
 
 
 def _bind(text: str) -> tuple[str, int]:
     host, _, port = text.rpartition(":")
     if not host or not port.isdigit() or not 0 <= int(port) < 65536:
-        raise ValueError(f"--bind {text!r}: expected HOST:PORT (port 0 = any free port)")
+        raise InputError(f"--bind {text!r}: expected HOST:PORT (port 0 = any free port)")
     return host, int(port)
 
 
@@ -122,9 +123,9 @@ def run(args) -> int:
     else:
         scenario, missions = scenario_from_args(args), None
     if not (args.speed > 0 and args.speed <= 1000):
-        raise ValueError(f"--speed must be in (0, 1000], got {args.speed}")
+        raise InputError(f"--speed must be in (0, 1000], got {args.speed}")
     if args.duration is not None and not args.duration > 0:
-        raise ValueError(f"--duration must be > 0, got {args.duration}")
+        raise InputError(f"--duration must be > 0, got {args.duration}")
     outs = [parse_endpoint(o) for o in args.out] or (
         [("127.0.0.1", GCS_PORT)] + [("127.0.0.1", COMPANION_BASE_PORT + k) for k in range(scenario.n_drones)])
     faults = parse_faults(args.faults, scenario.n_drones)  # a bad spec fails before anything starts

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import sys
 
+from mission.errors import InputError
 from modn.scenario_args import add_scenario_args, scenario_from_args
 
 
@@ -52,7 +53,7 @@ def run(args) -> int:
     scenario = scenario_for(args)
     if args.resume:
         if args.profile is not None:
-            raise ValueError("--profile cannot change on --resume (the run keeps its hyperparameters)")
+            raise InputError("--profile cannot change on --resume (the run keeps its hyperparameters)")
         summary = train(args.out, scenario, None, budget, resume=True, given_hyper=given_hyper(args),
                         progress=not args.no_progress)
     else:
