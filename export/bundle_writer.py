@@ -177,16 +177,22 @@ def _plain(obj: Any) -> Any:
     return dict(getattr(obj, "__dict__", {})) or repr(obj)
 
 
-def export_untrained(scenario: Scenario, out_dir, seed: int = 0, hidden: tuple[int, ...] = (64, 64),
-                     **kwargs) -> dict[str, Any]:
-    """A bundle of freshly initialised networks (the trainer's default architecture) for
-    ``scenario``: for benchmarks and tests, where the cost of a forward pass matters and
-    the weights' values do not. Its provenance says so."""
+def untrained_network(scenario: Scenario, seed: int = 0, hidden: tuple[int, ...] = (64, 64)):
+    """The freshly initialised (torch-seeded) networks that ``export_untrained`` exports:
+    tests compare a bundle's runtimes against this source network."""
     import torch
 
     from trainer.qnet import StackedQNet
 
     torch.manual_seed(seed)
-    qnet = StackedQNet(scenario.n_drones, obs_size(scenario), hidden)
+    return StackedQNet(scenario.n_drones, obs_size(scenario), hidden)
+
+
+def export_untrained(scenario: Scenario, out_dir, seed: int = 0, hidden: tuple[int, ...] = (64, 64),
+                     **kwargs) -> dict[str, Any]:
+    """A bundle of freshly initialised networks (the trainer's default architecture) for
+    ``scenario``: for benchmarks and tests, where the cost of a forward pass matters and
+    the weights' values do not. Its provenance says so."""
+    qnet = untrained_network(scenario, seed, hidden)
     provenance = {"untrained": True, "seed": seed, "note": "random initial weights (nn.Linear init), not a trained policy"}
     return export_bundle(scenario, qnet, out_dir, provenance, **kwargs)

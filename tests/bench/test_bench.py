@@ -7,18 +7,16 @@ import math
 import pytest
 
 from bench.bench_report import markdown
-from export.bundle_writer import export_untrained
 from bench.inference_bench import RUNTIMES, measure_latency
 from bench.power_profiles import PROFILES, PowerProfile, decision_energy, parse_profile, profile_by_name
 from mission import presets
+from mission.errors import InputError
 from modn.cli import main
 
 
 @pytest.fixture(scope="module")
-def bundle(tmp_path_factory):
-    out = tmp_path_factory.mktemp("bench") / "b"
-    export_untrained(presets.get("paper-fixed"), out, parity_states=500)
-    return out
+def bundle(untrained_bundle):
+    return untrained_bundle("paper-fixed").path
 
 
 def test_energy_arithmetic_by_hand():
@@ -41,12 +39,12 @@ def test_every_builtin_profile_names_its_source():
         p.validate()
         assert len(p.source) > 40 and p.estimate  # the speed factors at least are estimates
     assert profile_by_name("raspberry-pi-4").idle_w == 2.7
-    with pytest.raises(ValueError, match="unknown power profile"):
+    with pytest.raises(InputError, match="unknown power profile"):
         profile_by_name("pi-9")
     assert parse_profile("mine=5,2,3").speed_factor == 3.0
-    with pytest.raises(ValueError, match="NAME=ACTIVE_W,IDLE_W,SPEED_FACTOR"):
+    with pytest.raises(InputError, match="NAME=ACTIVE_W,IDLE_W,SPEED_FACTOR"):
         parse_profile("mine=5,2")
-    with pytest.raises(ValueError, match="exceeds active_w"):
+    with pytest.raises(InputError, match="exceeds active_w"):
         parse_profile("mine=1,2,3")
 
 

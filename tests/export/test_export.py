@@ -14,6 +14,7 @@ from export.bundle_writer import export_bundle, export_run
 from export.onnx_graphs import load_checked_onnx, ort_session
 from mission import action_table, presets
 from mission.encoder import encode as encoder_encode, layout, obs_size
+from mission.errors import InputError
 from modn.cli import main
 from onboard.bundle import sha256_file
 from onboard.runtime import load_bundle
@@ -27,12 +28,9 @@ def _qnet(s, seed=0, hidden=(64, 64)):
 
 
 @pytest.fixture(scope="module")
-def tiny_bundle(tmp_path_factory):
-    s = presets.get("tiny")
-    q = _qnet(s, hidden=(50, 50))
-    out = tmp_path_factory.mktemp("exp") / "bundle"
-    manifest = export_bundle(s, q, out, {"run_dir": "nowhere", "seed": 5})
-    return s, q, out, manifest
+def tiny_bundle(untrained_bundle):
+    b = untrained_bundle("tiny")
+    return b.scenario, b.network(), b.path, b.manifest
 
 
 def test_manifest_describes_the_bundle(tiny_bundle):
@@ -44,9 +42,9 @@ def test_manifest_describes_the_bundle(tiny_bundle):
     assert on_disk["encoder"]["layout"] == layout(s) and on_disk["encoder"]["obs_size"] == obs_size(s)
     assert on_disk["actions"] == action_table()
     net = on_disk["network"]
-    assert (net["n_drones"], net["obs_size"], net["hidden"], net["n_actions"], net["dtype"]) == (2, obs_size(s), [50, 50], 10, "float32")
+    assert (net["n_drones"], net["obs_size"], net["hidden"], net["n_actions"], net["dtype"]) == (2, obs_size(s), [64, 64], 10, "float32")
     assert on_disk["geo"]["cell_size_m"] == s.cell_size_m and on_disk["geo"]["origin_lat_deg"] == s.origin_lat_deg
-    assert on_disk["provenance"] == {"run_dir": "nowhere", "seed": 5}
+    assert on_disk["provenance"]["untrained"] is True and on_disk["provenance"]["seed"] == 0
     assert set(on_disk["files"]) == {"weights.npz", "policy.onnx", "drone_0.onnx", "drone_1.onnx"}
     assert {p.name for p in out.iterdir()} == set(on_disk["files"]) | {"manifest.json"}
     for name, f in on_disk["files"].items():
@@ -81,7 +79,7 @@ def test_onnx_with_external_data_is_refused(tiny_bundle, tmp_path):
     onnx.save_model(model, tmp_path / "ext.onnx", save_as_external_data=True, all_tensors_to_one_file=True,
                     location="ext.data", size_threshold=0)
     assert (tmp_path / "ext.data").is_file()
-    with pytest.raises(ValueError, match="uses external data"):
+    with pytest.raises(InputError, match="uses external data"):
         load_checked_onnx(tmp_path / "ext.onnx")
 
 
@@ -90,14 +88,14 @@ def test_refuses_to_overwrite_unless_forced(tiny_bundle, tmp_path):
     out = tmp_path / "b"
     export_bundle(s, q, out, parity_states=500)
     first = sha256_file(out / "weights.npz")
-    with pytest.raises(ValueError, match="already exists; pass --force"):
+    with pytest.raises(InputError, match="already exists; pass --force"):
         export_bundle(s, q, out, parity_states=500)
     export_bundle(s, _qnet(s, seed=9), out, parity_states=500, force=True)
     assert sha256_file(out / "weights.npz") != first
     other = tmp_path / "notes"
     other.mkdir()
     (other / "keep.txt").write_text("mine")
-    with pytest.raises(ValueError, match="not a modn bundle"):
+    with pytest.raises(InputError, match="not a modn bundle"):
         export_bundle(s, q, other, parity_states=500, force=True)
     assert (other / "keep.txt").read_text() == "mine"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["b", "notes"]  # no temp folders left
@@ -105,14 +103,14 @@ def test_refuses_to_overwrite_unless_forced(tiny_bundle, tmp_path):
 
 def test_network_must_fit_the_scenario_and_be_finite(tmp_path):
     s = presets.get("tiny")
-    with pytest.raises(ValueError, match="reads 28 inputs"):
+    with pytest.raises(InputError, match="reads 28 inputs"):
         export_bundle(s, StackedQNet(2, 28), tmp_path / "x")
-    with pytest.raises(ValueError, match="network has 3 drones"):
+    with pytest.raises(InputError, match="network has 3 drones"):
         export_bundle(s, StackedQNet(3, obs_size(s)), tmp_path / "x")
     q = _qnet(s)
     with torch.no_grad():
         q.weights[1][0, 0, 0] = float("nan")
-    with pytest.raises(ValueError, match="NaN or inf weights in w1"):
+    with pytest.raises(InputError, match="NaN or inf weights in w1"):
         export_bundle(s, q, tmp_path / "x")
     assert list(tmp_path.iterdir()) == []
 
@@ -120,7 +118,7 @@ def test_network_must_fit_the_scenario_and_be_finite(tmp_path):
 def test_failed_parity_writes_nothing(tmp_path, monkeypatch):
     monkeypatch.setattr(export.parity, "MAX_ABS_DQ", -1.0)  # no runtime can pass this
     s = presets.get("tiny")
-    with pytest.raises(ValueError, match="parity check failed, bundle not written"):
+    with pytest.raises(RuntimeError, match="parity check failed, bundle not written"):
         export_bundle(s, _qnet(s), tmp_path / "b", parity_states=300)
     assert list(tmp_path.iterdir()) == []
 
@@ -188,7 +186,7 @@ def test_edited_onnx_graph_fails_its_hash(tiny_bundle, tmp_path):
     data = bytearray((b / "drone_1.onnx").read_bytes())
     data[-5] ^= 0xFF
     (b / "drone_1.onnx").write_bytes(bytes(data))
-    with pytest.raises(ValueError, match="sha256 mismatch"):
+    with pytest.raises(InputError, match="sha256 mismatch"):
         load_bundle_onnx(b, m, "drone_1.onnx")
 
 
@@ -203,7 +201,7 @@ def test_other_architectures_and_onehot_encoding(tmp_path, hidden):
     with torch.no_grad():
         ref = q(torch.from_numpy(x)).numpy()
     assert np.abs(load_bundle(tmp_path / "b", drone=1).q(x) - ref[1]).max() <= 1e-5
-    with pytest.raises(ValueError, match="action_encoding"):
+    with pytest.raises(InputError, match="action_encoding"):
         load_bundle(tmp_path / "b", scenario=presets.get("tiny"))
 
 
@@ -224,5 +222,5 @@ def test_a_reach_features_bundle_carries_its_segment_and_decides_as_trained(tmp_
             want = int(q(torch.from_numpy(obs[None]))[0, 0].argmax())
         assert int(rt.q(obs[None])[0].argmax()) == want
         env.step(np.full((1, s.n_drones), want))
-    with pytest.raises(ValueError, match="reach_features"):
+    with pytest.raises(InputError, match="reach_features"):
         load_bundle(tmp_path / "b", scenario=presets.get("tiny"))

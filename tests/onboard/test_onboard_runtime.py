@@ -15,26 +15,21 @@ import numpy as np
 import pytest
 import torch
 
-from export.bundle_writer import export_bundle
 from export.parity import sample_states
 from mission import presets
 from mission.encoder import obs_size
+from mission.errors import InputError
 from onboard.bundle import BundleError, array_digest, sha256_file
 from onboard.runtime import check_encoder, load_bundle
-from trainer.qnet import StackedQNet
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
-def made(tmp_path_factory):
-    """A bundle of paper-fixed (K = 4) with seeded random weights, and its source network."""
-    s = presets.get("paper-fixed")
-    torch.manual_seed(3)
-    qnet = StackedQNet(s.n_drones, obs_size(s))
-    out = tmp_path_factory.mktemp("rt") / "bundle"
-    export_bundle(s, qnet, out, {"test": True}, parity_states=2000)
-    return s, qnet, out
+def made(untrained_bundle):
+    """The session's paper-fixed bundle (K = 4) of seeded random weights, and its source network."""
+    b = untrained_bundle("paper-fixed")
+    return b.scenario, b.network(), b.path
 
 
 @pytest.fixture()
@@ -102,7 +97,7 @@ def test_bad_observations_and_drone_indices(made):
         rt.q(np.zeros(5))
     with pytest.raises(ValueError, match="drone 0 is not loaded"):
         rt.q(np.zeros(obs_size(made[0])), drone=0)
-    with pytest.raises(ValueError, match="drone must be an index"):
+    with pytest.raises(InputError, match="drone must be an index"):
         load_bundle(made[2], drone=4)
     with pytest.raises(ValueError, match="pass drone=k"):
         load_bundle(made[2]).q(np.zeros(obs_size(made[0])))
