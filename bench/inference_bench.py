@@ -27,7 +27,7 @@ import numpy as np
 from mission import MissionEnv, Scenario
 from mission.baselines import planner_policy
 from mission.encoder import encode
-from onboard.runtime import PolicyRuntime, load_bundle
+from onboard.runtime import load_bundle
 
 RUNTIMES = ("numpy", "onnxruntime", "torch")
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,19 +44,13 @@ def world_states(s: Scenario, n: int = 256, seed: int = 0) -> list[tuple]:
              env.battery[i].copy()) for i in range(n)]
 
 
-def _torch_nets(rt: PolicyRuntime, drone: int):
+def _torch_nets(bundle: Path, drone: int):
     import torch
 
-    from trainer.qnet import StackedQNet
+    from export.torch_network import torch_network
 
     torch.set_num_threads(1)
-    net_cfg = rt.manifest["network"]
-    def build(drones):
-        net = StackedQNet(len(drones), net_cfg["obs_size"], tuple(net_cfg["hidden"]), net_cfg["n_actions"])
-        net.load_numpy_weights({**{f"w{i}": rt._w[i][list(drones)] for i in range(rt.n_layers)},
-                                **{f"b{i}": rt._b[i][list(drones), 0] for i in range(rt.n_layers)}})
-        return net.eval()
-    return build([drone]), build(rt.drones)
+    return torch_network(bundle, (drone,)), torch_network(bundle)
 
 
 def decision_functions(bundle: Path, drone: int = 0) -> dict[str, dict[str, Callable]]:
@@ -78,7 +72,7 @@ def decision_functions(bundle: Path, drone: int = 0) -> dict[str, dict[str, Call
         "fleet": lambda st: s_fleet.run(None, {"obs": encode(s, *st)[None]})[0][:, 0].argmax(-1)}
 
     import torch
-    t_one, t_fleet = _torch_nets(fleet, drone)
+    t_one, t_fleet = _torch_nets(bundle, drone)
 
     def torch_one(st):
         with torch.inference_mode():
@@ -153,6 +147,8 @@ _COLD = {
         sess = ort.InferenceSession(data, sess_options=o, providers=["CPUExecutionProvider"])
         act = lambda x: int(sess.run(None, {"obs": x[None]})[0][0].argmax())
     """,
+    # a stand-alone torch deployment in its own process (no hash checks, like before):
+    # program text run by the child, not an import of bench/
     "torch": """
         import json, pathlib
         import numpy as np, torch
@@ -221,8 +217,7 @@ def model_bytes(bundle: Path, drone: int = 0) -> dict:
     m = json.loads((Path(bundle) / "manifest.json").read_text())
     with zipfile.ZipFile(Path(bundle) / "weights.npz") as z:
         mine = sum(i.file_size for i in z.infolist() if i.filename.startswith(f"d{drone}/"))
-    rt = load_bundle(bundle)
-    one_net, fleet_net = _torch_nets(rt, drone)
+    one_net, fleet_net = _torch_nets(Path(bundle), drone)
 
     def saved(net) -> int:
         buf = io.BytesIO()

@@ -224,3 +224,16 @@ def test_a_reach_features_bundle_carries_its_segment_and_decides_as_trained(tmp_
         env.step(np.full((1, s.n_drones), want))
     with pytest.raises(InputError, match="reach_features"):
         load_bundle(tmp_path / "b", scenario=presets.get("tiny"))
+
+
+def test_a_bundle_loads_back_into_torch(tiny_bundle):
+    """export.torch_network rebuilds the trainer's network from a verified bundle (the torch row of `modn bench`)."""
+    from export.torch_network import torch_network
+
+    s, q, out, _ = tiny_bundle
+    x = np.random.default_rng(2).random((6, obs_size(s)), dtype=np.float32)
+    with torch.no_grad():
+        ref = q(torch.from_numpy(x)).numpy()
+        fleet = torch_network(out)(torch.from_numpy(x)).numpy()
+        one = torch_network(out, (1,))(torch.from_numpy(x)).numpy()
+    assert np.abs(fleet - ref).max() <= 1e-6 and np.abs(one[0] - ref[1]).max() <= 1e-6
