@@ -16,6 +16,7 @@ from typing import Callable
 import numpy as np
 
 from .env import MissionEnv
+from .errors import InputError
 from .grid import Action, step_towards
 from .missions import Missions, sample_missions
 from .scenario import Scenario
@@ -97,12 +98,12 @@ def summarize(s: Scenario, name: str, result: dict[str, np.ndarray]) -> Report:
 def baseline(s: Scenario, policy: str, missions: int = 1000, seed: int = 0) -> Report:
     """Random play or the planner on ``missions`` missions drawn from ``seed``."""
     if missions < 1:
-        raise ValueError(f"missions must be >= 1, got {missions}")
+        raise InputError(f"missions must be >= 1, got {missions}")
     m = sample_missions(s, missions, np.random.default_rng(seed))
     if policy == "random":
         fn = random_policy(np.random.default_rng([seed, 1]))
     elif policy == "planner":
         fn = planner_policy
     else:
-        raise ValueError(f"unknown baseline policy {policy!r}; choose random or planner")
+        raise InputError(f"unknown baseline policy {policy!r}; choose random or planner")
     return summarize(s, policy, run_missions(s, m, fn))

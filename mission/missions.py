@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import InputError
 from .scenario import Scenario
 
 
@@ -31,18 +32,18 @@ class Missions:
     def check(self, s: Scenario) -> None:
         """Raise ValueError naming what does not fit the scenario."""
         if self.task_xy.ndim != 3 or self.task_xy.shape[1:] != (s.n_tasks, 2):
-            raise ValueError(f"missions: task cells must be shaped (M, {s.n_tasks}, 2), got {self.task_xy.shape}")
+            raise InputError(f"missions: task cells must be shaped (M, {s.n_tasks}, 2), got {self.task_xy.shape}")
         if self.lengths.shape != self.task_xy.shape[:2]:
-            raise ValueError(f"missions: lengths must be shaped (M, {s.n_tasks}), got {self.lengths.shape}")
+            raise InputError(f"missions: lengths must be shaped (M, {s.n_tasks}), got {self.lengths.shape}")
         if np.any((self.task_xy < 0) | (self.task_xy >= s.grid_size)):
-            raise ValueError(f"missions: a task cell lies outside the {s.grid_size}x{s.grid_size} grid")
+            raise InputError(f"missions: a task cell lies outside the {s.grid_size}x{s.grid_size} grid")
         idx = self.task_xy[..., 0] * s.grid_size + self.task_xy[..., 1]
         if np.any(idx == s.base_index):
-            raise ValueError("missions: a task sits on the base station")
+            raise InputError("missions: a task sits on the base station")
         if any(len(set(row)) != len(row) for row in idx.tolist()):
-            raise ValueError("missions: two tasks share a cell")
+            raise InputError("missions: two tasks share a cell")
         if np.any(self.lengths < 1):
-            raise ValueError("missions: task lengths must be >= 1")
+            raise InputError("missions: task lengths must be >= 1")
 
     # one mission <-> a small JSON document ("mission file")
     def to_json(self, s: Scenario, index: int = 0) -> str:
@@ -59,7 +60,7 @@ class Missions:
             xy = np.array([[t["cell"] for t in tasks]], dtype=np.int64)
             lengths = np.array([[t["length"] for t in tasks]], dtype=np.int64)
         except (json.JSONDecodeError, KeyError, TypeError) as exc:
-            raise ValueError(f"mission file is not valid: {exc!r}; expected {{'scenario': {{...}}, 'tasks': [{{'cell': [x, y], 'length': n}}, ...]}}") from None
+            raise InputError(f"mission file is not valid: {exc!r}; expected {{'scenario': {{...}}, 'tasks': [{{'cell': [x, y], 'length': n}}, ...]}}") from None
         m = Missions(xy.reshape(1, -1, 2), lengths)
         m.check(scenario)
         return scenario, m
@@ -71,7 +72,7 @@ def read_mission_file(path) -> tuple[Scenario, Missions]:
         with open(path) as f:
             text = f.read()
     except OSError as exc:
-        raise ValueError(f"cannot read mission file {path}: {exc.strerror}") from None
+        raise InputError(f"cannot read mission file {path}: {exc.strerror}") from None
     return Missions.from_json(text)
 
 

@@ -12,6 +12,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from .errors import InputError
 from .scenario import Scenario
 
 AUTHORS_CODE = {"battery": 1200.0, "p_hover": 2.0, "clip_energy": "full", "success_rule": "non-negative"}
@@ -53,10 +54,10 @@ def get(name: str, authors_code: bool = False) -> Scenario:
         try:
             text = path.read_text()
         except OSError as exc:
-            raise ValueError(f"cannot read scenario file {name}: {exc.strerror}") from None
+            raise InputError(f"cannot read scenario file {name}: {exc.strerror}") from None
         s = Scenario.from_json(text)
     else:
-        raise ValueError(f"unknown scenario {name!r}; presets: {', '.join(PRESETS)} (or a scenario .json file)")
+        raise InputError(f"unknown scenario {name!r}; presets: {', '.join(PRESETS)} (or a scenario .json file)")
     if authors_code:
         s = s.replace(name=s.name + AUTHORS_SUFFIX, **AUTHORS_CODE)
     return s
@@ -65,7 +66,7 @@ def get(name: str, authors_code: bool = False) -> Scenario:
 def parse_override(text: str) -> tuple[str, Any]:
     """'field=value' with a JSON value ('battery=1200', 'task_cells=[6,8]', 'reward_mode=shared')."""
     if "=" not in text:
-        raise ValueError(f"override {text!r} must look like field=value")
+        raise InputError(f"override {text!r} must look like field=value")
     key, raw = text.split("=", 1)
     key = key.strip()
     try:
@@ -76,7 +77,7 @@ def parse_override(text: str) -> tuple[str, Any]:
         return key, value
     fields = {f.name: f for f in dataclasses.fields(Scenario)}
     if key not in fields:
-        raise ValueError(f"unknown scenario field {key!r}; fields: {', '.join(fields)}")
+        raise InputError(f"unknown scenario field {key!r}; fields: {', '.join(fields)}")
     if fields[key].type in ("float",) and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
     return key, value
@@ -95,6 +96,6 @@ def apply_overrides(s: Scenario, overrides: list[str]) -> Scenario:
         known = {f.name for f in dataclasses.fields(type(s.airframe))}
         bad = set(airframe) - known
         if bad:
-            raise ValueError(f"unknown airframe field(s): {', '.join(sorted(bad))}")
+            raise InputError(f"unknown airframe field(s): {', '.join(sorted(bad))}")
         changes["airframe"] = dataclasses.replace(s.airframe, **airframe)
     return s.replace(**changes) if changes else s

@@ -18,6 +18,7 @@ from enum import Enum
 import numpy as np
 
 from mission import Scenario
+from mission.errors import InputError
 from mission.safety import action_mask, clip_to_grid
 
 
@@ -62,7 +63,7 @@ class Shield:
         self.s = scenario
         self.margin = default_margin(scenario) if margin is None else float(margin)
         if not np.isfinite(self.margin) or self.margin < 0:
-            raise ValueError(f"shield margin must be a number >= 0, got {margin!r}")
+            raise InputError(f"shield margin must be a number >= 0, got {margin!r}")
 
     def filter(self, pos: np.ndarray, battery: float, action: int) -> tuple[int, Verdict]:
         pos = np.asarray(pos, np.int64)

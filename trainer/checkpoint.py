@@ -26,6 +26,7 @@ from typing import Any
 import torch
 
 from mission import Scenario
+from mission.errors import InputError
 
 from .qnet import StackedQNet
 
@@ -50,9 +51,9 @@ def checkpoint_path(path: str | os.PathLike) -> Path:
     if p.is_dir():
         p = p / "checkpoints" / LATEST
         if not p.is_file():
-            raise ValueError(f"{path} has no checkpoint (expected {p}); is it a training run directory?")
+            raise InputError(f"{path} has no checkpoint (expected {p}); is it a training run directory?")
     elif not p.is_file():
-        raise ValueError(f"checkpoint {path} does not exist")
+        raise InputError(f"checkpoint {path} does not exist")
     return p
 
 
@@ -97,9 +98,9 @@ def load_checkpoint(path: str | os.PathLike, scenario: Scenario | None = None,
     try:
         doc = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many kinds for a damaged file
-        raise ValueError(f"{p} is not a readable modn checkpoint ({type(exc).__name__}: {str(exc)[:200]})") from None
+        raise InputError(f"{p} is not a readable modn checkpoint ({type(exc).__name__}: {str(exc)[:200]})") from None
     if not isinstance(doc, dict) or doc.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{p} is not a modn trainer checkpoint")
+        raise InputError(f"{p} is not a modn trainer checkpoint")
     version = doc.get("schema_version")
     if version != CHECKPOINT_SCHEMA:
         raise ValueError(f"{p} has checkpoint schema version {version!r}; this modn reads version {CHECKPOINT_SCHEMA}")

@@ -18,6 +18,8 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+from mission.errors import InputError
+
 
 AUGMENT = ("off", "tasks", "mirror", "both", "auto")
 PRECISIONS = ("fp32", "bf16")
@@ -65,7 +67,7 @@ class Hyper:
 
     def validate(self) -> None:
         def fail(name: str, why: str) -> None:
-            raise ValueError(f"hyperparameter {name.replace('_', '-')}: {why} (got {getattr(self, name)!r})")
+            raise InputError(f"hyperparameter {name.replace('_', '-')}: {why} (got {getattr(self, name)!r})")
 
         for name in ("num_envs", "batch_size", "buffer_size", "psi", "target_sync", "threads", "window", "eval_missions",
                      "final_eval_missions"):
@@ -119,7 +121,7 @@ class Hyper:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = set(data) - known
         if unknown:
-            raise ValueError(f"unknown hyperparameter(s): {', '.join(sorted(unknown))}")
+            raise InputError(f"unknown hyperparameter(s): {', '.join(sorted(unknown))}")
         return cls(**data)
 
 

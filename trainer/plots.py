@@ -7,6 +7,8 @@ import json
 import os
 from pathlib import Path
 
+from mission.errors import InputError
+
 from .metrics import read_metrics
 
 
@@ -17,7 +19,7 @@ def _floats(rows: list[dict], key: str) -> list[float]:
 def load_run(run_dir: str | os.PathLike) -> dict:
     run = Path(run_dir)
     if not (run / "metrics.csv").is_file():
-        raise ValueError(f"{run_dir} is not a training run (no metrics.csv)")
+        raise InputError(f"{run_dir} is not a training run (no metrics.csv)")
     rows = read_metrics(run / "metrics.csv")
     config = json.loads((run / "config.json").read_text()) if (run / "config.json").is_file() else {}
     ev = json.loads((run / "eval.json").read_text()) if (run / "eval.json").is_file() else None
@@ -35,7 +37,7 @@ def plot_runs(run_dirs: list[str], out: str | os.PathLike, title: str | None = N
     runs = [load_run(d) for d in run_dirs]
     if labels:
         if len(labels) != len(runs):
-            raise ValueError(f"--label given {len(labels)} times for {len(runs)} runs")
+            raise InputError(f"--label given {len(labels)} times for {len(runs)} runs")
         for r, lab in zip(runs, labels):
             r["label"] = lab
     fig, (ax_s, ax_t) = plt.subplots(1, 2, figsize=(11, 4))
@@ -71,7 +73,7 @@ def plot_runs(run_dirs: list[str], out: str | os.PathLike, title: str | None = N
     fig.tight_layout()
     out = Path(out)
     if out.suffix.lower() != ".png":
-        raise ValueError(f"--out must be a .png file, got {out}")
+        raise InputError(f"--out must be a .png file, got {out}")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.stem}.tmp.png")
     fig.savefig(tmp, dpi=120)

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from mission import Scenario
+from mission.errors import InputError
 
 from .checkpoint import LATEST, load_checkpoint, save_checkpoint
 from .dqn import DQNTrainer
@@ -41,12 +42,12 @@ class Budget:
 
     def __post_init__(self) -> None:
         if self.time_s is None and self.episodes is None and self.env_steps is None:
-            raise ValueError("give a budget: --time-budget SECONDS, --episodes N or --steps N")
+            raise InputError("give a budget: --time-budget SECONDS, --episodes N or --steps N")
         if self.time_s is not None and not self.time_s > 0:
-            raise ValueError(f"--time-budget must be > 0 seconds, got {self.time_s}")
+            raise InputError(f"--time-budget must be > 0 seconds, got {self.time_s}")
         for name, v in (("--episodes", self.episodes), ("--steps", self.env_steps)):
             if v is not None and v < 1:
-                raise ValueError(f"{name} must be >= 1, got {v}")
+                raise InputError(f"{name} must be >= 1, got {v}")
 
     def reached(self, wall: float, episodes: int, env_steps: int) -> bool:
         return ((self.time_s is not None and wall >= self.time_s)
@@ -97,7 +98,7 @@ def _check_resume_hyper(saved: Hyper, given: dict) -> Hyper:
     changed = {k: v for k, v in given.items() if getattr(saved, k) != (tuple(v) if isinstance(v, list) else v)}
     locked = sorted(k for k in changed if k not in RUN_CONTROL)
     if locked:
-        raise ValueError("a resumed run keeps its training hyperparameters; drop "
+        raise InputError("a resumed run keeps its training hyperparameters; drop "
                          + ", ".join(f"--{k.replace('_', '-')}" for k in locked)
                          + " (or start a new run with --out)")
     return dataclasses.replace(saved, **changed)
@@ -111,14 +112,14 @@ def train(run_dir: str | os.PathLike, scenario: Scenario | None, hyper: Hyper | 
     if resume:
         ckpt = load_checkpoint(run_dir, scenario=scenario, with_train_state=True)
         if ckpt.train_state is None:
-            raise ValueError(f"{ckpt.path} holds no training state; it cannot be resumed")
+            raise InputError(f"{ckpt.path} holds no training state; it cannot be resumed")
         scenario = ckpt.scenario
         hyper = _check_resume_hyper(Hyper.from_dict(ckpt.hyper), given_hyper or {})
     else:
         if scenario is None or hyper is None:
             raise ValueError("a new run needs a scenario and hyperparameters")
         if ckpt_file.exists():
-            raise ValueError(f"{run_dir} already holds a training run; use --resume to continue it or choose another --out")
+            raise InputError(f"{run_dir} already holds a training run; use --resume to continue it or choose another --out")
         (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
         write_json(run_dir / "config.json", {"scenario": scenario.to_dict(), "hyper": hyper.to_dict(),
                                              "versions": versions(), "command": sys.argv[1:]})

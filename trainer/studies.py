@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from mission import Scenario, presets
+from mission.errors import InputError
 
 from .hyper import PROFILES
 from .run import Budget, train, write_json
@@ -98,11 +99,11 @@ def _check_reusable(run_dir: Path, scenario: Scenario) -> None:
     try:
         trained = Scenario.from_dict(json.loads((run_dir / "config.json").read_text())["scenario"])
     except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise ValueError(f"{run_dir}: cannot read the scenario of the earlier run ({exc}); move it away or use another --out")
+        raise InputError(f"{run_dir}: cannot read the scenario of the earlier run ({exc}); move it away or use another --out")
     if trained != scenario:
         before = trained.to_dict()
         diff = sorted(k for k, v in scenario.to_dict().items() if before.get(k) != v)
-        raise ValueError(f"{run_dir} holds a run of another scenario (differs in {', '.join(diff)}); "
+        raise InputError(f"{run_dir} holds a run of another scenario (differs in {', '.join(diff)}); "
                          "use another --out or move it away")
 
 

@@ -60,7 +60,7 @@ def parse_endpoint(text: str) -> tuple[str, int]:
     if len(parts) == 1:
         parts = ["127.0.0.1"] + parts
     if len(parts) != 2 or not parts[1].isdigit() or not 0 < int(parts[1]) < 65536:
-        raise InputError(f"--out/--bind {text!r}: expected udp:HOST:PORT, HOST:PORT or PORT (port 1..65535)")
+        raise ValueError(f"--out/--bind {text!r}: expected udp:HOST:PORT, HOST:PORT or PORT (port 1..65535)")
     return parts[0] or "127.0.0.1", int(parts[1])
 
 
@@ -105,7 +105,7 @@ def _check_writable(path: str) -> None:
 def _bind(text: str) -> tuple[str, int]:
     host, _, port = text.rpartition(":")
     if not host or not port.isdigit() or not 0 <= int(port) < 65536:
-        raise InputError(f"--bind {text!r}: expected HOST:PORT (port 0 = any free port)")
+        raise ValueError(f"--bind {text!r}: expected HOST:PORT (port 0 = any free port)")
     return host, int(port)
 
 
