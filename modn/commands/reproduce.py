@@ -1,4 +1,4 @@
-"""Run one of the paper's five studies (SPEC §8): train every variant for several seeds,
+"""Run one of the paper's five studies (docs/trainer.md): train every variant for several seeds,
 then write results.md / results.json (learned greedy success and steps, mean ± std over
 seeds, beside random play, the planner and the paper's claim) and the training-curve plots.
 Finished runs under DIR are reused, so an interrupted study continues where it stopped."""
