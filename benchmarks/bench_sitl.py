@@ -22,8 +22,8 @@ import time
 
 from mission import presets, sample_missions
 from sitl_bridge import Fleet
-from sitl_bridge.pilot import ScriptedPilot
-from sitl_bridge.planner_flight import fly_and_judge, fly_with_sitl_process, make_plan
+from ground.pilot import ScriptedPilot
+from ground.planner_flight import fly_and_judge, fly_with_sitl_process, make_plan
 from sitl_bridge.testing import free_port
 
 RECEIVER = """

@@ -30,7 +30,7 @@ from mission import Missions, Scenario, sample_missions
 from .clock import SimClock
 from .commands import CommandHandler
 from .faults import Link, LinkFaultSpec, parse_faults
-from .report import build_report
+from ground.report import build_report
 from .signing import SignatureChecker
 from .telemetry import DEFAULT_RATES_HZ, Telemetry
 from .vehicle import Vehicle, VehicleConfig

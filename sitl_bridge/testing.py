@@ -8,7 +8,7 @@ import time
 from pymavlink.dialects.v20 import common as mavlink
 
 from .fleet import Fleet
-from .pilot import ScriptedPilot
+from ground.pilot import ScriptedPilot
 
 
 def free_port() -> int:

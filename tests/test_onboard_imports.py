@@ -13,7 +13,7 @@ def run(code: str) -> subprocess.CompletedProcess:
 
 
 def test_onboard_modules_import_without_torch_onnx_or_the_fleet():
-    p = run(STRICT + "import onboard.link, onboard.world, onboard.shield, onboard.loop, onboard.log, onboard.fly, onboard.runtime\n"
+    p = run(STRICT + "import onboard.link, onboard.world, onboard.shield, onboard.loop, onboard.log, onboard.runtime\n"
             "print('ok')")
     assert p.returncode == 0 and p.stdout.strip() == "ok", p.stderr
 

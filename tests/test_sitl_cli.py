@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from mission import presets, sample_missions
-from sitl_bridge.planner_flight import fly_with_sitl_process, make_plan
+from ground.planner_flight import fly_with_sitl_process, make_plan
 from sitl_bridge.testing import RawListener
 
 # real-time MAVLink over loopback on a shared 2-core machine: a starved thread can miss a

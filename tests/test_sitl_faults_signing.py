@@ -11,7 +11,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from mission import presets
 from sitl_bridge import Fleet
 from sitl_bridge.ardupilot import CopterMode
-from sitl_bridge.pilot import ScriptedPilot
+from ground.pilot import ScriptedPilot
 from sitl_bridge.testing import RawListener, fleet_and_pilot, free_port
 
 # real-time MAVLink over loopback on a shared 2-core machine: a starved thread can miss a

@@ -30,7 +30,7 @@ def run(args) -> int:
     from trainer.hyper import PROFILES
     from trainer.run import Budget, train
     from export.bundle_writer import export_run
-    from onboard.fly import fly_mission, format_report
+    from ground.fly import fly_mission, format_report
     from modn.commands.train import format_eval
 
     s = scenario_from_args(args)

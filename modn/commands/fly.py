@@ -37,7 +37,7 @@ def run(args) -> int:
 
     from mission import presets
     from mission.missions import read_mission_file
-    from onboard.fly import fly_mission, format_report
+    from ground.fly import fly_mission, format_report
 
     scenario, missions = None, None
     if args.mission:

@@ -114,7 +114,7 @@ def run(args) -> int:
     from mission.missions import read_mission_file
     from sitl_bridge.faults import parse_faults
     from sitl_bridge.fleet import Fleet, load_key
-    from sitl_bridge.report import write_json_atomic
+    from ground.report import write_json_atomic
     from sitl_bridge.vehicle import VehicleConfig
 
     if args.mission:

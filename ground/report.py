@@ -8,9 +8,9 @@ import os
 import tempfile
 from pathlib import Path
 
-from .ardupilot import CopterMode
-from .vehicle import Vehicle
-from .world import World
+from sitl_bridge.ardupilot import CopterMode
+from sitl_bridge.vehicle import Vehicle
+from sitl_bridge.world import World
 
 REPORT_VERSION = 1
 

@@ -26,8 +26,8 @@ import numpy as np
 
 from mission import MissionEnv, Missions, Scenario, sample_missions
 
-from .runtime import load_bundle
-from .shield import default_margin, shield_actions
+from onboard.runtime import load_bundle
+from onboard.shield import default_margin, shield_actions
 
 #: simulated seconds from fleet start by which every drone should be up (climb 10 m takes 4 s)
 TAKEOFF_BUDGET_S = 12.0
@@ -146,7 +146,7 @@ def fly_mission(bundle, scenario: Scenario | None = None, missions: Missions | N
     wall_budget = timeout_s if timeout_s is not None else sim_budget / speed + 60.0
     agent_timeout = wall_budget - 5.0
 
-    from .link import free_udp_port
+    from onboard.link import free_udp_port
 
     ports = [free_udp_port() for _ in range(s.n_drones)]
     procs: list[subprocess.Popen] = []

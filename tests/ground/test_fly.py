@@ -14,7 +14,7 @@ import sys
 import pytest
 
 from mission import presets
-from onboard.fly import fly_mission
+from ground.fly import fly_mission
 
 # real-time MAVLink over loopback on a shared 2-core machine: a starved thread can miss a
 # timing bound now and then; a failure that repeats three times is a real one

@@ -18,8 +18,8 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from mission import Scenario  # noqa: E402
 from mission.geo import cell_to_ned  # noqa: E402
 
-from .ardupilot import CopterMode  # noqa: E402
-from .fleet import signing_now  # noqa: E402
+from sitl_bridge.ardupilot import CopterMode  # noqa: E402
+from sitl_bridge.fleet import signing_now  # noqa: E402
 
 M = mavlink
 

@@ -17,7 +17,7 @@ from mission import Action, Missions, MissionEnv, Scenario, step_energy
 from mission.baselines import planner_policy
 from mission.grid import DISPLACEMENT
 
-from .fleet import Fleet
+from sitl_bridge.fleet import Fleet
 from .pilot import ScriptedPilot
 
 
@@ -163,7 +163,7 @@ def fly_with_sitl_process(s: Scenario, missions: Missions, plan: Plan, speed: fl
     import tempfile
     from pathlib import Path
 
-    from .testing import free_port
+    from sitl_bridge.testing import free_port
 
     root = Path(__file__).resolve().parents[1]
     with tempfile.TemporaryDirectory() as tmp:
