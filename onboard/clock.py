@@ -7,6 +7,12 @@ wall clock. The companion decides once per simulated time step, so it needs simu
 The rate is the given speed, or (without one) measured over the longest baseline seen.
 Stamps that jump far ahead or run back are refused, so one corrupt frame cannot move the
 clock; "now" never runs backwards.
+
+The wall clock is a *source*, any object with ``monotonic()`` (default: the real one). A
+simulated flight in one process (tests) gives the fleet and every agent one manual clock
+(``sitl_bridge.clock.ManualClock``); then every wall reading comes from that source, also
+the ones a caller passes in (the link stamps arrivals with ``time.monotonic()``), so the
+flight does not depend on how fast the host runs (docs/onboard.md, "Simulated time").
 """
 from __future__ import annotations
 
@@ -19,8 +25,14 @@ MAX_JUMP_S = 120.0
 MAX_BACK_S = 5.0
 
 
+class _RealTime:
+    @staticmethod
+    def monotonic() -> float:
+        return time.monotonic()
+
+
 class SimClock:
-    def __init__(self, speed: float | None = None):
+    def __init__(self, speed: float | None = None, source=None):
         if speed is not None and not (math.isfinite(speed) and speed > 0):
             raise ValueError(f"speed must be a positive number, got {speed!r}")
         self.speed_hint = speed
@@ -29,6 +41,14 @@ class SimClock:
         self._first: tuple[float, float] | None = None
         self._last = -math.inf
         self.refused = 0
+        self._manual = source is not None  # a given source overrides the wall readings passed in
+        self.source = source if source is not None else _RealTime()
+
+    def wall(self, wall: float | None = None) -> float:
+        """The wall reading to use: the source's when one was given, else ``wall`` or the real clock."""
+        if self._manual or wall is None:
+            return self.source.monotonic()
+        return wall
 
     @property
     def synced(self) -> bool:
@@ -36,7 +56,7 @@ class SimClock:
 
     def observe(self, sim_s: float, wall: float | None = None, weak: bool = False) -> bool:
         """Take one stamp (simulated seconds) received at monotonic ``wall``. False if refused."""
-        wall = time.monotonic() if wall is None else wall
+        wall = self.wall(wall)
         if not (math.isfinite(sim_s) and 0 <= sim_s < 1e7):
             self.refused += 1
             return False
@@ -58,7 +78,7 @@ class SimClock:
         """Simulated seconds now (0 before the first stamp); never decreases."""
         if self._anchor is None:
             return 0.0
-        wall = time.monotonic() if wall is None else wall
+        wall = self.wall(wall)
         t = self._anchor[0] + (wall - self._anchor[1]) * self.rate
         self._last = max(self._last, t)
         return self._last

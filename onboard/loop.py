@@ -18,7 +18,9 @@ Failsafes (docs/onboard.md):
   then return;
 * the vehicle switching itself to RTL or LAND (its own failsafes) -> follow it home.
 All times are simulated seconds on :class:`~onboard.clock.SimClock`, so an accelerated
-fleet behaves as a real one would.
+fleet behaves as a real one would. The few wall-clock bounds (connect timeout, the run's
+timeout) read that clock's wall source, so a test that gives the link a manual clock
+drives the whole loop with :meth:`Agent.tick` (docs/onboard.md, "Simulated time").
 """
 from __future__ import annotations
 
@@ -103,15 +105,20 @@ class Agent:
         self._next_heartbeat = 0.0
         self._next_setpoint = math.inf
         self._last_state: WorldState | None = None
-        self._started_wall = time.monotonic()
+        self.wall = link.clock.source  # the wall clock: real, or a test's manual clock
+        self._started_wall = self.wall.monotonic()
         self.stop_requested: str | None = None  # set from a signal handler: end the loop cleanly
 
     # ------------------------------------------------------------------ main loop
+    @property
+    def finished(self) -> bool:
+        return self.phase in (Phase.DONE, Phase.ABORTED)
+
     def run(self, wall_timeout_s: float | None = None) -> dict:
-        deadline = None if wall_timeout_s is None else time.monotonic() + wall_timeout_s
+        deadline = None if wall_timeout_s is None else self.wall.monotonic() + wall_timeout_s
         try:
-            while self.phase not in (Phase.DONE, Phase.ABORTED):
-                if deadline is not None and time.monotonic() > deadline:
+            while not self.finished:
+                if deadline is not None and self.wall.monotonic() > deadline:
                     self._end(Phase.ABORTED, "wall-clock timeout")
                     break
                 if self.stop_requested:
@@ -120,8 +127,13 @@ class Agent:
                 self.link.poll(timeout=self._wait_s())
                 self.tick()
         finally:
-            summary = self.summary()
-            self.log.write({"summary": summary})
+            summary = self.finish()
+        return summary
+
+    def finish(self) -> dict:
+        """The summary, also written as the log's last line (call once, when the loop ends)."""
+        summary = self.summary()
+        self.log.write({"summary": summary})
         return summary
 
     def _wait_s(self) -> float:
@@ -157,7 +169,7 @@ class Agent:
     # ------------------------------------------------------------------ phases before the mission
     def _tick_connect(self, now: float) -> None:
         link = self.link
-        if time.monotonic() - self._started_wall > self.cfg.connect_timeout_wall_s:
+        if self.wall.monotonic() - self._started_wall > self.cfg.connect_timeout_wall_s:
             self._end(Phase.ABORTED, "no fleet heard")
             return
         if not (link.clock.synced and link.own.heartbeat_at is not None and link.peer is not None):

@@ -11,6 +11,11 @@ MAVLink parser (pymavlink, MAVSDK, QGroundControl) reads several packets per dat
 
     fleet = Fleet(scenario, missions, speed=10, outs=[("127.0.0.1", 14550)])
     fleet.start(); ...; fleet.stop(); fleet.report()
+
+In real time (the CLI) a scheduler thread runs the fleet against the wall clock. Given a
+manual clock (``start(source=ManualClock(), sock=...)``) there is no thread: the caller
+advances the clock and calls :meth:`Fleet.pump`, so a test flies the fleet and its
+companions in one thread, step by step (docs/sitl.md, "Simulated time").
 """
 from __future__ import annotations
 
@@ -153,6 +158,9 @@ class Fleet:
         self.lock = threading.RLock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._started = False
+        self._router = None  # the manual (pumped) scheduler's parser
+        self._next_tick = 0.0  # simulated time of the pumped scheduler's next telemetry tick
         self._sock: socket.socket | None = None
         self._queue: list = []  # (deliver_at, seq, kind, member index, bytes)
         self._seq = itertools.count()
@@ -173,36 +181,45 @@ class Fleet:
     def vehicles(self) -> list[Vehicle]:
         return [m.v for m in self.members]
 
-    def start(self) -> "Fleet":
-        if self._thread is not None:
+    def start(self, source=None, sock=None) -> "Fleet":
+        """Bind and run. ``source``: a manual wall clock (``sitl_bridge.clock.ManualClock``) -> no
+        scheduler thread, the caller drives :meth:`pump`; ``sock``: a socket-like object to use
+        instead of binding a UDP socket (an in-memory network in tests)."""
+        if self._started:
             raise RuntimeError("the fleet is already started")
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            sock.bind(self.bind)
-        except OSError as exc:
-            sock.close()
-            raise ValueError(f"cannot bind the fleet's UDP socket to {self.bind[0]}:{self.bind[1]}: {exc.strerror}") from None
-        sock.setblocking(False)
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        if sock is None:
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                sock.bind(self.bind)
+            except OSError as exc:
+                sock.close()
+                raise ValueError(f"cannot bind the fleet's UDP socket to {self.bind[0]}:{self.bind[1]}: {exc.strerror}") from None
+            sock.setblocking(False)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self._sock = sock
-        self.clock = SimClock(self.speed)
+        self.clock = SimClock(self.speed, source)
         for k in range(self.scenario.n_drones):
             v = Vehicle(k, self.scenario, self.world, self.vehicle_config)
             spec = self.fault_specs.get(k + 1, LinkFaultSpec())
             v.drain_factor = spec.drain
             link = Link(spec, random.Random(f"{self.seed}-{k + 1}"))
             self.members.append(_Member(v, Telemetry(v, self.world, self.clock.unix0, self._rates), link, self.key))
-        self._thread = threading.Thread(target=self._run, name="sitl-fleet", daemon=True)
-        self._thread.start()
+        self._started = True
+        if source is None:
+            self._thread = threading.Thread(target=self._run, name="sitl-fleet", daemon=True)
+            self._thread.start()
+        else:
+            self._router = self._new_router()
         return self
 
     def stop(self, timeout: float = 5.0) -> dict:
         """Stop the scheduler, close the socket; returns the final report."""
-        if self._thread is None:
+        if not self._started:
             raise RuntimeError("the fleet is not started")
         self._stop.set()
-        self._thread.join(timeout)
+        if self._thread is not None:
+            self._thread.join(timeout)
         with self.lock:
             if self._final is None:
                 self._final = self._report_locked()
@@ -214,7 +231,7 @@ class Fleet:
         return self.start()
 
     def __exit__(self, *exc) -> None:
-        if self._thread is not None and self._final is None:
+        if self._started and self._final is None:
             self.stop()
 
     def now(self) -> float:
@@ -258,12 +275,37 @@ class Fleet:
                             self.speed, self.first_takeoff, links, signing, self.seed)
 
     # ------------------------------------------------------------------ the scheduler
-    def _run(self) -> None:
-        tick_wall = min(0.05, 0.5 / (self.speed * self.max_rate))
-        next_tick = time.monotonic()
-        cpu0 = time.thread_time()
+    def _tick_wall(self) -> float:
+        """Wall seconds between telemetry ticks: half the fastest stream's period, at most 50 ms."""
+        return min(0.05, 0.5 / (self.speed * self.max_rate))
+
+    @staticmethod
+    def _new_router():
         router = mavlink.MAVLink(None)
         router.robust_parsing = True
+        return router
+
+    def pump(self) -> None:
+        """One pass of the scheduler at the clock's time now (the manual mode of ``start``):
+        take every waiting packet, release the delayed ones that are due, send the telemetry
+        that is due. Same steps as the thread's loop, without waiting."""
+        if self._router is None:
+            raise RuntimeError("pump() drives a fleet started with a manual clock")
+        if self._stop.is_set():
+            return
+        with self.lock:
+            now = self.clock.now()
+            self._receive_all(self._router)
+            self._deliver_due(now)
+            if now >= self._next_tick:
+                self._tick(now)
+                self._next_tick = now + self._tick_wall() * self.speed
+
+    def _run(self) -> None:
+        tick_wall = self._tick_wall()
+        next_tick = time.monotonic()
+        cpu0 = time.thread_time()
+        router = self._new_router()
         try:
             while not self._stop.is_set():
                 wall = time.monotonic()

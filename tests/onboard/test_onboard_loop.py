@@ -1,30 +1,20 @@
-"""The decision loop against the real simulated fleet (sitl_bridge.Fleet) over loopback UDP:
-take-off, one logged decision per step, return and landing; the failsafes (non-finite
-Q-values, a link blackout, a mission that does not fit the bundle); garbage on the link."""
+"""The decision loop against the real simulated fleet (sitl_bridge.Fleet), both in this
+process on one manual clock (tests/support/simflight.py): take-off, one logged decision per
+step, return and landing; the failsafes (non-finite Q-values, a link blackout, a mission
+that does not fit the bundle); garbage on the link. Deterministic: no thread races the wall
+clock, so the same flight gives the same decisions every time."""
 from __future__ import annotations
 
-import json
 import random
-import threading
-import time
 
 import numpy as np
 import pytest
+from pymavlink.dialects.v20 import common as M
 
 from mission import presets, sample_missions
-from onboard.clock import SimClock
-from onboard.link import Link
-from onboard.log import DecisionLog
-from onboard.loop import Agent, AgentConfig
+from onboard.loop import AgentConfig
 from onboard.runtime import load_bundle
-from sitl_bridge.fleet import Fleet
-from test_onboard_fakes import FakeRadio
-
-# real-time MAVLink over loopback on a shared 2-core machine: a starved thread can miss a
-# timing bound now and then; a failure that repeats three times is a real one
-pytestmark = pytest.mark.flaky(reruns=2)
-
-SPEED = 20.0
+from support.simflight import SimFlight
 
 
 @pytest.fixture(scope="module")
@@ -36,41 +26,13 @@ def tiny_bundle(tmp_path_factory):
     return out
 
 
-def fly(tmp_path, runtimes, fleet_scenario=None, faults=None, cfg=None, noise=None, wall_s=40.0):
-    """K agents (threads) and a fleet; returns (summaries, fleet report, log records per drone)."""
-    s = runtimes[0].scenario
-    fs = fleet_scenario or s
-    links = [Link(k, s.n_drones, "udpin:127.0.0.1:0", clock=SimClock(SPEED)) for k in range(s.n_drones)]
-    logs = [DecisionLog(str(tmp_path / f"drone{k}.jsonl")) for k in range(s.n_drones)]
-    agents = [Agent(rt, k, links[k], logs[k], cfg or AgentConfig(max_steps=6)) for k, rt in enumerate(runtimes)]
-    summaries = [None] * len(agents)
-
-    def go(k):
-        summaries[k] = agents[k].run(wall_timeout_s=wall_s)
-
-    threads = [threading.Thread(target=go, args=(k,), daemon=True) for k in range(len(agents))]
-    fleet = Fleet(fs, sample_missions(fs, 1, 0), speed=SPEED, outs=[l.address for l in links], faults=faults)
-    fleet.start()
-    for t in threads:
-        t.start()
-    stop_noise = threading.Event()
+def fly(tmp_path, runtimes, fleet_scenario=None, faults=None, cfg=None, noise=None, sim_s=300.0):
+    """K agents and a fleet on one manual clock; returns (summaries, fleet report, log records per drone)."""
+    flight = SimFlight(runtimes, log_dir=tmp_path, config=cfg or AgentConfig(max_steps=6),
+                       fleet_scenario=fleet_scenario, faults=faults)
     if noise is not None:
-        nt = threading.Thread(target=noise, args=([l.address for l in links], stop_noise), daemon=True)
-        nt.start()
-    try:
-        for t in threads:
-            t.join(wall_s + 5)
-        end = time.monotonic() + 3  # the agents saw the touch-down; give the fleet a moment to record it
-        while time.monotonic() < end and not all(v.landed for v in fleet.vehicles):
-            time.sleep(0.02)
-    finally:
-        stop_noise.set()
-        truth = fleet.stop()
-        for l, g in zip(links, logs):
-            l.close()
-            g.close()
-    records = [[json.loads(line) for line in open(tmp_path / f"drone{k}.jsonl")] for k in range(len(agents))]
-    return summaries, truth, records
+        flight.hooks.append(noise)
+    return flight.run(sim_s=sim_s)
 
 
 def test_flies_takes_off_decides_each_step_and_lands_home(tmp_path, tiny_bundle):
@@ -152,7 +114,7 @@ def test_non_finite_q_values_or_an_exception_hold_then_return(tmp_path, tiny_bun
 def test_link_blackout_holds_then_returns_none_lost(tmp_path, tiny_bundle):
     rts = [load_bundle(tiny_bundle, drone=k) for k in range(2)]
     # the mission clock starts on the first step boundary after take-off (~8.5 s); a 10 s blackout from 30 s
-    summaries, truth, records = fly(tmp_path, rts, faults="blackout=30-40", cfg=AgentConfig(max_steps=40), wall_s=60)
+    summaries, truth, records = fly(tmp_path, rts, faults="blackout=30-40", cfg=AgentConfig(max_steps=40))
     for recs, sm in zip(records, summaries):
         fs = [r for r in recs if r.get("phase") == "failsafe"]
         assert fs and "heartbeat" in fs[0]["reason"]
@@ -164,40 +126,61 @@ def test_link_blackout_holds_then_returns_none_lost(tmp_path, tiny_bundle):
 def test_a_mission_that_does_not_fit_the_bundle_never_takes_off(tmp_path, tiny_bundle):
     rts = [load_bundle(tiny_bundle, drone=k) for k in range(2)]
     other = presets.get("tiny").replace(n_tasks=3, task_cells=(0, 6, 1))
-    summaries, truth, _ = fly(tmp_path, rts, fleet_scenario=other, wall_s=10)
+    summaries, truth, _ = fly(tmp_path, rts, fleet_scenario=other, sim_s=60)
     for sm in summaries:
         assert sm["phase"] == "aborted" and "bundle mismatch" in sm["reason"]
     assert not any(d["armed"] for d in truth["drones"]) and all(d["landed"] for d in truth["drones"])
 
 
-def garbage(addresses, stop):
-    """Random bytes and mutated copies of real frames, sprayed at every companion."""
-    rng = random.Random(5)
-    radio = FakeRadio(addresses[0], 2)
-    from pymavlink.dialects.v20 import common as M
-    templates = [radio.frame(1, M.MAVLink_local_position_ned_message(1, 0.0, -40.0, -10.0, 0, 0, 0)),
-                 radio.frame(2, M.MAVLink_named_value_int_message(1, b"T0_REM", 0)),
-                 radio.frame(1, M.MAVLink_heartbeat_message(2, 3, 0x81, 6, 4, 3))]
-    try:
-        while not stop.is_set():
-            for addr in addresses:
-                if rng.random() < 0.5:
-                    data = bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 60)))
-                else:
-                    data = bytearray(rng.choice(templates))
-                    data[rng.randrange(len(data))] ^= rng.randint(1, 255)
-                radio.sock.sendto(bytes(data), addr)
-            time.sleep(0.001)
-    finally:
-        radio.close()
+class Garbage:
+    """Random bytes and mutated copies of real frames, sent to every companion once per step
+    from a stranger's address (seeded: the same noise every run)."""
+
+    def __init__(self, seed: int = 5):
+        self.rng = random.Random(seed)
+        mav = M.MAVLink(None, srcSystem=1, srcComponent=1)
+        two = M.MAVLink(None, srcSystem=2, srcComponent=1)
+        self.templates = [bytes(M.MAVLink_local_position_ned_message(1, 0.0, -40.0, -10.0, 0, 0, 0).pack(mav)),
+                          bytes(M.MAVLink_named_value_int_message(1, b"T0_REM", 0).pack(two)),
+                          bytes(M.MAVLink_heartbeat_message(2, 3, 0x81, 6, 4, 3).pack(mav))]
+
+    def __call__(self, flight) -> None:
+        rng = self.rng
+        for link in flight.links:
+            if rng.random() < 0.5:
+                data = bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 60)))
+            else:
+                data = bytearray(rng.choice(self.templates))
+                data[rng.randrange(len(data))] ^= rng.randint(1, 255)
+            flight.net.inject(bytes(data), link.address)
 
 
 def test_garbage_on_the_link_changes_nothing(tmp_path, tiny_bundle):
     rts = [load_bundle(tiny_bundle, drone=k) for k in range(2)]
-    summaries, truth, records = fly(tmp_path, rts, noise=garbage)
+    summaries, truth, records = fly(tmp_path, rts, noise=Garbage())
     for sm in summaries:
         assert sm["ok"] and not sm["counts"].get("exceptions")
         assert sm["link"]["bad_crc"] + sm["link"]["garbage_bytes"] > 100
     assert truth["all_home"] and not truth["violation_counts"]
     # the garbage came from a stranger's address: the companion kept talking to its vehicle only
     assert all(len([r for r in recs if "step" in r]) == 6 for recs in records)
+
+
+def _decisions(records):
+    """What a flight decided, without the measured latency (the only wall-clock value logged)."""
+    return [[{k: v for k, v in r.items() if k != "latency_ms"} for r in recs if "step" in r] for recs in records]
+
+
+def test_the_same_flight_twice_decides_the_same(tmp_path, tiny_bundle):
+    """One manual clock drives fleet and agents: with faults drawn from the same seed, two
+    flights log the same decisions, phases and times, step for step."""
+    runs = []
+    for i in range(2):
+        out = tmp_path / f"run{i}"
+        out.mkdir()
+        rts = [load_bundle(tiny_bundle, drone=k) for k in range(2)]
+        summaries, truth, records = fly(out, rts, faults="drop=10;dup=10", cfg=AgentConfig(max_steps=10))
+        runs.append((_decisions(records), [[r for r in recs if "phase" in r] for recs in records],
+                     [d["energy_used_j"] for d in truth["drones"]], truth["sim_time_s"]))
+    assert runs[0] == runs[1]
+    assert [len(d) for d in runs[0][0]] == [10, 10], runs[0][1]
