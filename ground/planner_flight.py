@@ -18,7 +18,10 @@ from mission.baselines import planner_policy
 from mission.grid import DISPLACEMENT
 
 from sitl_bridge.fleet import Fleet
+
+from .harness import REPO_ROOT, Children, modn_command
 from .pilot import ScriptedPilot
+from .report import mission_steps
 
 
 @dataclass
@@ -139,8 +142,7 @@ def judge(plan: Plan, s: Scenario, speed: float, log: FlightLog, report: dict, l
     used = np.array([d["energy_used_j"] for d in report["drones"]])
     before = np.array([(log.t0 - d["takeoff_at_s"]) * hover_w for d in report["drones"]])
     expected = plan.units * s.joules_per_unit + s.altitude_m / land_mps * hover_w
-    done = [t["done_at_s"] for t in report["tasks"]]
-    steps = (max(done) - log.t0) / s.step_seconds if report["all_tasks_done"] else None
+    steps = mission_steps(report, log.t0, s.step_seconds)
     return FlightResult(speed=speed, tasks_done=report["all_tasks_done"], task_steps_env=plan.task_steps,
                         task_steps_fleet=steps, energy_j=used - before, expected_j=expected,
                         max_late_s=log.max_late_s, violations=sum(report["violation_counts"].values()))
@@ -154,35 +156,32 @@ def fly_and_judge(fleet: Fleet, pilot: ScriptedPilot, plan: Plan, timeout_s: flo
 
 def fly_with_sitl_process(s: Scenario, missions: Missions, plan: Plan, speed: float, timeout_s: float = 120.0,
                           python: str | None = None) -> FlightResult:
-    """The fleet as its own `modn sitl` process (as a deployment runs it), judged from its report."""
+    """The fleet as its own `modn sitl` process (as a deployment runs it), judged from the
+    ground-truth report it writes when it stops."""
     import json
     import os
     import signal
-    import subprocess
-    import sys
     import tempfile
     from pathlib import Path
 
     from sitl_bridge.testing import free_port
 
-    root = Path(__file__).resolve().parents[1]
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, Children() as children:
         mission, report = Path(tmp) / "mission.json", Path(tmp) / "truth.json"
         mission.write_text(missions.to_json(s))
         port = free_port()
         pilot = ScriptedPilot(port, s.n_drones, speed=speed)
-        proc = subprocess.Popen([python or sys.executable, "-m", "modn", "sitl", "--mission", str(mission),
-                                 "--speed", repr(speed), "--out", str(port), "--report", str(report)],
-                                cwd=root, stdout=subprocess.PIPE, text=True,
-                                env=dict(os.environ, PYTHONPATH=str(root)))
         try:
-            json.loads(proc.stdout.readline())  # the start line: the fleet is up
+            proc = children.spawn(modn_command("sitl", "--mission", str(mission), "--speed", repr(speed),
+                                               "--out", str(port), "--report", str(report), python=python),
+                                  stderr_path=Path(tmp) / "sitl.stderr", cwd=REPO_ROOT,
+                                  env=dict(os.environ, PYTHONPATH=str(REPO_ROOT)))
+            started = children.read_json(proc, time.monotonic() + min(60.0, timeout_s))
+            if not started or started.get("event") != "started":
+                raise RuntimeError(f"modn sitl did not start: {(Path(tmp) / 'sitl.stderr').read_text()[-2000:]}")
             log = fly_plan(pilot, plan, s, speed, timeout_s)
             proc.send_signal(signal.SIGTERM)
             proc.wait(30)
             return judge(plan, s, speed, log, json.loads(report.read_text()))
         finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait(10)
             pilot.close()

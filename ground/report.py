@@ -1,68 +1,57 @@
-"""The ground-truth report: what really happened in the simulated world, from the
-fleet's side (tasks, steps, energy per drone in physical and grid units, positions,
-safety violations, link statistics). Written atomically as JSON."""
+"""Every report built from the fleet's ground truth (sitl_bridge.truth), in one place:
+
+* :func:`truth_report` — the versioned ground-truth document ``modn sitl --report`` writes
+  (docs/sitl.md, "The ground-truth report"): the raw truth plus the scenario, success under
+  its rule, the mission's length in steps and the energy model;
+* :func:`mission_report` / :func:`format_report` — what ``modn fly`` prints: the truth
+  beside the onboard agents' view and a pure simulation (docs/onboard.md);
+* the measures both use (:func:`mission_steps`, :func:`reserve_violations`), and the
+  planner flight's judge (ground/planner_flight.py) too.
+Files are written atomically as JSON."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
 
-from sitl_bridge.ardupilot import CopterMode
-from sitl_bridge.vehicle import Vehicle
-from sitl_bridge.world import World
+from mission import Scenario
 
 REPORT_VERSION = 1
+#: |fleet steps - simulation steps| that still counts as "the same mission" (link and timing noise)
+STEP_TOLERANCE = 3
+#: link counters of the onboard summary that count as bad frames
+BAD_FRAME_KINDS = ("bad_crc", "garbage_bytes", "truncated", "mavlink1", "unsigned", "bad_signature", "replayed")
 
 
-def drone_entry(v: Vehicle) -> dict:
-    s, b = v.s, v.battery
-    x, y = v.cell
-    ret = float(s.return_energy_table[x * s.grid_size + y])
-    return {
-        "sysid": v.sysid, "drone": v.index, "cell": [x, y],
-        "ned_m": [round(v.north, 3), round(v.east, 3), round(-v.alt, 3)],
-        "mode": CopterMode(v.mode).name, "armed": v.armed, "landed": v.landed,
-        "at_home": v.landed and (x, y) == s.base_xy,
-        "energy_used_j": round(b.used_j, 6), "energy_used_wh": round(b.used_j / 3600, 5),
-        "energy_left_wh": round(b.left_j / 3600, 5), "battery_percent": b.remaining_pct,
-        "energy_used_units": round(b.used_j / s.joules_per_unit, 4),
-        "battery_units": round(v.battery_units, 4), "return_energy_units": round(ret, 4),
-        "can_return": v.battery_units >= ret,
-        "energy_by_kind_j": {k: round(e, 3) for k, e in v.stats.energy_by_kind_j.items()},
-        "charge_used_mah": round(b.charge_mah, 2), "flight_time_s": round(v.stats.flight_s, 3),
-        "takeoff_at_s": None if v.takeoff_at is None else round(v.takeoff_at, 6),
-        "distance_m": round(v.stats.distance_m, 3), "capture_s": round(v.stats.capture_s, 3),
-        "units_done": v.stats.units_done, "battery_failsafe": v.battery_failsafe,
-        "violations": list(v.violations),
-    }
+def mission_steps(truth: dict, t0: float, step_seconds: float) -> float | None:
+    """Steps (fractional) from ``t0`` until the last task was done; None if not all were."""
+    done = [t["done_at_s"] for t in truth["tasks"]]
+    if not truth["all_tasks_done"] or any(d is None for d in done):
+        return None
+    return (max(done) - t0) / step_seconds
 
 
-def build_report(world: World, vehicles: list[Vehicle], now: float, wall_s: float, speed: float,
-                 first_takeoff: float | None, links: dict, signing: dict | None, seed: int | None) -> dict:
-    s = world.scenario
-    drones = [drone_entry(v) for v in vehicles]
-    done_at = world.done_at()
+def reserve_violations(truth: dict) -> int:
+    """Times a drone was below its return reserve or empty."""
+    c = truth["violation_counts"]
+    return int(c.get("below_return_reserve", 0) + c.get("battery_empty", 0))
+
+
+def truth_report(s: Scenario, truth: dict) -> dict:
+    """The ground-truth document: the fleet's facts, judged under the scenario's rules."""
+    drones = truth["drones"]
     rule_ok = (lambda d: d["can_return"]) if s.success_rule == "return-energy" else (lambda d: d["battery_units"] >= 0)
-    counts: dict[str, int] = {}
-    for d in drones:
-        for ev in d["violations"]:
-            counts[ev["kind"]] = counts.get(ev["kind"], 0) + 1
-    return {
-        "report_version": REPORT_VERSION,
-        "scenario": s.to_dict(), "seed": seed, "speed": speed,
-        "sim_time_s": round(now, 3), "wall_time_s": round(wall_s, 3),
-        "steps_elapsed": round(now / s.step_seconds, 3),
-        "mission_steps": (None if done_at is None or first_takeoff is None
-                          else round((done_at - first_takeoff) / s.step_seconds, 3)),
-        "tasks": [{"task": t.index, "cell": list(t.cell), "index": t.cell[0] * s.grid_size + t.cell[1],
-                   "length": t.length, "remaining": t.remaining,
-                   "done_at_s": None if t.done_at_s is None else round(t.done_at_s, 3)} for t in world.tasks],
-        "tasks_done": sum(t.remaining == 0 for t in world.tasks),
-        "all_tasks_done": world.all_done,
-        "success": world.all_done and all(rule_ok(d) for d in drones),
-        "all_home": all(d["at_home"] for d in drones),
-        "violation_counts": counts,
+    first = truth["first_takeoff_s"]
+    steps = None if first is None else mission_steps(truth, first, s.step_seconds)
+    report = {"report_version": REPORT_VERSION, "scenario": s.to_dict(), "seed": truth["seed"],
+              "speed": truth["speed"], "sim_time_s": truth["sim_time_s"], "wall_time_s": truth["wall_time_s"],
+              "steps_elapsed": round(truth["sim_time_s"] / s.step_seconds, 3),
+              "mission_steps": None if steps is None else round(steps, 3)}
+    report.update({k: v for k, v in truth.items() if k not in report and k not in ("drones", "links", "signing")})
+    report.update({
+        "success": truth["all_tasks_done"] and all(rule_ok(d) for d in drones),
         "energy_model": {
             "step_seconds": s.step_seconds, "joules_per_unit": s.joules_per_unit, "unit_watts": s.unit_watts,
             "battery_wh": s.battery_wh,
@@ -70,7 +59,49 @@ def build_report(world: World, vehicles: list[Vehicle], now: float, wall_s: floa
                              "payload": s.p_execute * s.unit_watts},
             "stolaroff_w": {"hover": s.hover_watts, "forward": s.forward_watts},
         },
-        "drones": drones, "links": links, "signing": signing,
+        "drones": drones, "links": truth["links"], "signing": truth["signing"],
+    })
+    return report
+
+
+def mission_report(s: Scenario, truth: dict, summaries: list, sim: dict, start_at: float, speed: float,
+                   faults: str | None, wall_s: float, logs: Path, margin: float, exit_codes: list) -> dict:
+    """``modn fly``'s report: the fleet's truth from the mission clock's epoch ``start_at``,
+    each agent's summary, and the pure simulation ``sim`` of the same policy and mission."""
+    frac = mission_steps(truth, start_at, s.step_seconds)
+    steps = None if frac is None else math.ceil(frac - 0.05)
+    drones = truth["drones"]
+    reserve = reserve_violations(truth)
+    onboard = []
+    for k, sm in enumerate(summaries):
+        sm = sm or {}
+        c = sm.get("counts", {})
+        onboard.append({
+            "drone": k, "exit_code": exit_codes[k], "phase": sm.get("phase"), "reason": sm.get("reason"),
+            "steps_decided": sm.get("steps_decided"), "done_step": sm.get("done_step"),
+            "battery_units": sm.get("battery_units"), "vetoes": c.get("vetoes", 0), "holds": c.get("holds", 0),
+            "failsafes": c.get("failsafes", 0), "exceptions": c.get("exceptions", 0),
+            "bad_frames": sum(sm.get("link", {}).get(x, 0) for x in BAD_FRAME_KINDS),
+        })
+    completed = bool(truth["all_tasks_done"])
+    home = sum(bool(d["at_home"]) for d in drones)
+    return {
+        "scenario": s.name, "speed": speed, "faults": faults or "", "wall_s": round(wall_s, 2),
+        "completed": completed,
+        "steps": steps,
+        "tasks_done": int(truth["tasks_done"]), "n_tasks": s.n_tasks,
+        "energy_left": [d["battery_units"] for d in drones],
+        "drones_home": home, "n_drones": s.n_drones,
+        "reserve_violations": reserve,
+        "ok": completed and home == s.n_drones and reserve == 0,
+        "shield_margin": margin,
+        "simulation": sim,
+        "steps_match": (steps is not None and sim["completed"] and abs(steps - sim["steps"]) <= STEP_TOLERANCE),
+        "step_tolerance": STEP_TOLERANCE,
+        "onboard": onboard,
+        "fleet": {"sim_time_s": truth["sim_time_s"], "violations": truth["violation_counts"],
+                  "links": truth["links"], "signing": truth.get("signing")},
+        "logs": str(logs),
     }
 
 
@@ -90,3 +121,31 @@ def write_json_atomic(path: str | os.PathLike, doc: dict) -> None:
         except OSError:
             pass
         raise
+
+
+def format_report(r: dict) -> str:
+    sim = r["simulation"]
+    lines = [
+        f"mission on {r['scenario']} at {r['speed']:g}x{' with faults ' + r['faults'] if r['faults'] else ''}: "
+        f"{'COMPLETED' if r['completed'] else 'NOT completed'}, {r['drones_home']}/{r['n_drones']} drones home, "
+        f"{r['reserve_violations']} reserve violations ({r['wall_s']:.1f} s wall)",
+        "",
+        "|  | fleet (ground truth) | pure simulation |",
+        "|---|---:|---:|",
+        f"| completed | {r['completed']} | {sim['completed']} |",
+        f"| steps | {r['steps'] if r['steps'] is not None else '-'} | {sim['steps']} |",
+        f"| tasks done | {r['tasks_done']}/{r['n_tasks']} | {sim['tasks_done']}/{r['n_tasks']} |",
+        f"| energy left (units) | {', '.join(f'{e:.0f}' for e in r['energy_left'])} | "
+        f"{', '.join(f'{e:.0f}' for e in sim['energy_left'])} |",
+        f"| reserve violations | {r['reserve_violations']} | {sim['reserve_violations']} |",
+        "",
+        "| drone | onboard phase | reason | steps | vetoes | holds | failsafes | bad frames | battery (onboard view) |",
+        "|---:|---|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for o in r["onboard"]:
+        lines.append(f"| {o['drone']} | {o['phase']} | {o['reason']} | {o['steps_decided']} | {o['vetoes']} | "
+                     f"{o['holds']} | {o['failsafes']} | {o['bad_frames']} | {o['battery_units']} |")
+    lines.append("")
+    lines.append(f"steps within ±{r['step_tolerance']} of the simulation: {r['steps_match']}; "
+                 f"energy left: fleet after landing, simulation at the last step. Logs: {r['logs']}")
+    return "\n".join(lines)

@@ -10,7 +10,7 @@ packed into datagrams of at most 1400 bytes, as ArduPilot's UDP ports do; every
 MAVLink parser (pymavlink, MAVSDK, QGroundControl) reads several packets per datagram.
 
     fleet = Fleet(scenario, missions, speed=10, outs=[("127.0.0.1", 14550)])
-    fleet.start(); ...; fleet.stop(); fleet.report()
+    fleet.start(); ...; truth = fleet.stop()  # or fleet.report() while it runs
 
 In real time (the CLI) a scheduler thread runs the fleet against the wall clock. Given a
 manual clock (``start(source=ManualClock(), sock=...)``) there is no thread: the caller
@@ -35,9 +35,9 @@ from mission import Missions, Scenario, sample_missions
 from .clock import SimClock
 from .commands import CommandHandler
 from .faults import Link, LinkFaultSpec, parse_faults
-from ground.report import build_report
 from .signing import SignatureChecker
 from .telemetry import DEFAULT_RATES_HZ, Telemetry
+from .truth import ground_truth
 from .vehicle import Vehicle, VehicleConfig
 from .world import World
 
@@ -214,7 +214,7 @@ class Fleet:
         return self
 
     def stop(self, timeout: float = 5.0) -> dict:
-        """Stop the scheduler, close the socket; returns the final report."""
+        """Stop the scheduler, close the socket; returns the final ground truth (sitl_bridge/truth.py)."""
         if not self._started:
             raise RuntimeError("the fleet is not started")
         self._stop.set()
@@ -259,7 +259,8 @@ class Fleet:
             return now, [m.v.battery.used_j for m in self.members]
 
     def report(self) -> dict:
-        """The ground-truth report (a snapshot while running, the final one after stop)."""
+        """The raw ground truth (a snapshot while running, the final one after stop); ground/report.py
+        turns it into the report document."""
         with self.lock:
             return self._final if self._final is not None else self._report_locked()
 
@@ -271,7 +272,7 @@ class Fleet:
             signing = {str(m.v.sysid): {k: m.checker.counts.get(k, 0)
                                         for k in ("good", "unsigned", "bad_signature", "replayed", "stale")}
                        for m in self.members}
-        return build_report(self.world, self.vehicles, now, self.clock.wall_elapsed() if self.clock else 0.0,
+        return ground_truth(self.world, self.vehicles, now, self.clock.wall_elapsed() if self.clock else 0.0,
                             self.speed, self.first_takeoff, links, signing, self.seed)
 
     # ------------------------------------------------------------------ the scheduler

@@ -114,7 +114,7 @@ def run(args) -> int:
     from mission.missions import read_mission_file
     from sitl_bridge.faults import parse_faults
     from sitl_bridge.fleet import Fleet, load_key
-    from ground.report import write_json_atomic
+    from ground.report import truth_report, write_json_atomic
     from sitl_bridge.vehicle import VehicleConfig
 
     if args.mission:
@@ -157,7 +157,8 @@ def run(args) -> int:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-        report = fleet.stop() if fleet._thread is not None else None
+        truth = fleet.stop() if fleet._thread is not None else None
+    report = None if truth is None else truth_report(scenario, truth)
     if report is not None:
         try:
             write_json_atomic(args.report, report)
