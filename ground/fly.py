@@ -71,11 +71,14 @@ def _agent_cmd(bundle: str, k: int, port: int, log: Path, speed: float, start_at
 def fly_mission(bundle, scenario: Scenario | None = None, missions: Missions | None = None, seed: int = 0,
                 speed: float = 10.0, faults: str | None = None, signing_key: bytes | None = None,
                 max_steps: int | None = None, margin: float | None = None, log_dir=None,
-                timeout_s: float | None = None) -> dict:
+                timeout_s: float | None = None, simulated: bool = False) -> dict:
     """Fly one mission with the fleet and K onboard agents; returns the mission report.
 
     ``scenario`` (if given) must be the bundle's; ``missions`` (one mission) defaults to the
     one drawn from ``seed``. ``faults`` is the fleet's fault spec (sitl_bridge.faults).
+    ``simulated``: the agents run in this process on one manual clock with the fleet
+    (ground/simflight.py) instead of as processes on loopback in real time — deterministic,
+    as fast as the CPU allows, ``speed`` unused; the same report.
     """
     bundle = str(bundle)
     runtime = load_bundle(bundle, scenario=scenario)
@@ -96,18 +99,21 @@ def fly_mission(bundle, scenario: Scenario | None = None, missions: Missions | N
 
     logs = Path(log_dir) if log_dir is not None else Path(tempfile.mkdtemp(prefix="modn-fly-"))
     logs.mkdir(parents=True, exist_ok=True)
-    key_file = None
-    if signing_key is not None:
-        key_file = logs / "signing.key"
-        fd = os.open(key_file, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-        with os.fdopen(fd, "wb") as f:
-            f.write(signing_key)
     dt = s.step_seconds
     start_at = mission_epoch(s)
     # simulated budget: take-off, every step, then return and landing; wall = that at speed, plus start-up
     sim_budget = start_at + steps_cap * dt + 300.0
     wall_budget = timeout_s if timeout_s is not None else sim_budget / speed + 60.0
     agent_timeout = wall_budget - 5.0
+    if simulated:
+        return _fly_simulated(bundle, s, missions, seed, faults, signing_key, steps_cap, margin, start_at, sim_budget,
+                              logs, sim, used_margin)
+    key_file = None
+    if signing_key is not None:
+        key_file = logs / "signing.key"
+        fd = os.open(key_file, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "wb") as f:
+            f.write(signing_key)
 
     ports = [free_udp_port() for _ in range(s.n_drones)]
     children = Children()
@@ -142,3 +148,26 @@ def fly_mission(bundle, scenario: Scenario | None = None, missions: Missions | N
         raise RuntimeError(f"the simulated fleet failed: {fleet.error!r}")
     return mission_report(s, truth, summaries, sim, start_at, speed, faults, wall_s, logs, used_margin,
                           [p.returncode for p in children.procs])
+
+
+def _fly_simulated(bundle: str, s: Scenario, missions: Missions, seed: int, faults: str | None,
+                   signing_key: bytes | None, steps_cap: int, margin: float | None, start_at: float,
+                   sim_budget: float, logs: Path, sim: dict, used_margin: float) -> dict:
+    """The agents as `modn onboard` configures them, in this process, on one manual clock."""
+    from onboard.loop import AgentConfig
+
+    from .simflight import SimFlight
+
+    runtimes = [load_bundle(bundle, drone=k, scenario=s) for k in range(s.n_drones)]
+    for k in range(s.n_drones):
+        (logs / f"drone{k}.jsonl").unlink(missing_ok=True)
+    cfg = AgentConfig(start_at=start_at, max_steps=steps_cap, margin=margin)
+    t0 = time.monotonic()
+    flight = SimFlight(runtimes, log_dir=logs, config=cfg, missions=missions, seed=seed, faults=faults,
+                       signing_key=signing_key)
+    summaries, truth, _ = flight.run(sim_s=sim_budget, settle_s=5.0)
+    codes = [0 if sm["ok"] else 1 for sm in summaries]
+    report = mission_report(s, truth, summaries, sim, start_at, 1.0, faults, time.monotonic() - t0, logs,
+                            used_margin, codes)
+    report["clock"] = "manual"
+    return report

@@ -1,4 +1,9 @@
-"""`modn fly`: the fleet and K onboard agent *processes* on loopback.
+"""`modn fly`: the fleet and K onboard agents.
+
+The flights that test what the agents decide run in one process on one manual clock
+(``fly_mission(..., simulated=True)``, ground/simflight.py): deterministic, no reruns.
+Real time over loopback with agent *processes* (what `modn fly` runs) is smoke-tested
+through the CLI: it flies, signs, reports, and fails cleanly on bad input.
 
 Fast: a random-weight bundle with a small battery — the shield (and the vehicles' own
 failsafes) bring every drone home with no reserve violation; bad input fails cleanly.
@@ -16,11 +21,6 @@ import pytest
 from mission import presets
 from ground.fly import fly_mission
 
-# real-time MAVLink over loopback on a shared 2-core machine: a starved thread can miss a
-# timing bound now and then; a failure that repeats three times is a real one
-pytestmark = pytest.mark.flaky(reruns=2)
-
-
 @pytest.fixture(scope="module")
 def low_battery_bundle(tmp_path_factory):
     from export.bundle_writer import export_untrained
@@ -32,7 +32,7 @@ def low_battery_bundle(tmp_path_factory):
 
 def test_random_weights_the_shield_brings_everyone_home(tmp_path, low_battery_bundle):
     # the default margin holds a landing's energy, so the shield binds before the autopilot's battery failsafe
-    r = fly_mission(low_battery_bundle, speed=20, max_steps=30, log_dir=tmp_path)
+    r = fly_mission(low_battery_bundle, max_steps=30, log_dir=tmp_path, simulated=True)
     assert r["drones_home"] == r["n_drones"] == 2
     assert r["reserve_violations"] == 0 and not r["fleet"]["violations"]
     assert all(e > 0 for e in r["energy_left"])
@@ -41,6 +41,17 @@ def test_random_weights_the_shield_brings_everyone_home(tmp_path, low_battery_bu
     lines = [json.loads(x) for x in open(tmp_path / "drone0.jsonl")]
     lines += [json.loads(x) for x in open(tmp_path / "drone1.jsonl")]
     assert any(x.get("reason") == "shield: return reserve" for x in lines)
+
+
+def test_a_simulated_flight_is_the_same_every_time(tmp_path, low_battery_bundle):
+    """One manual clock for fleet and agents: the same mission, faults and seed give the same report."""
+    runs = [fly_mission(low_battery_bundle, max_steps=12, faults="drop=10", seed=2, log_dir=tmp_path / f"r{i}",
+                        simulated=True) for i in range(2)]
+    for r in runs:
+        r.pop("wall_s")
+        r.pop("logs")
+    assert runs[0] == runs[1]
+    assert runs[0]["clock"] == "manual" and sum(o["steps_decided"] for o in runs[0]["onboard"]) > 0
 
 
 def test_cli_errors_are_clean(tmp_path, low_battery_bundle):
@@ -83,7 +94,7 @@ def test_trained_policy_completes_everyone_home(tmp_path, trained_bundle):
 
 @pytest.mark.slow
 def test_twenty_percent_packet_loss_still_completes(tmp_path, trained_bundle):
-    r = fly_mission(trained_bundle, speed=10, faults="drop=20", log_dir=tmp_path)
+    r = fly_mission(trained_bundle, faults="drop=20", log_dir=tmp_path, simulated=True)
     assert r["completed"] and r["drones_home"] == 4 and r["reserve_violations"] == 0, r
     assert sum(l["down"]["dropped"] + l["up"]["dropped"] for l in r["fleet"]["links"].values()) > 100
 
@@ -91,7 +102,7 @@ def test_twenty_percent_packet_loss_still_completes(tmp_path, trained_bundle):
 @pytest.mark.slow
 def test_ten_second_blackout_holds_then_returns(tmp_path, trained_bundle):
     # the mission clock starts at ~14.1 s; the blackout covers the middle of the mission
-    r = fly_mission(trained_bundle, speed=10, faults="blackout=26-36", log_dir=tmp_path)
+    r = fly_mission(trained_bundle, faults="blackout=26-36", log_dir=tmp_path, simulated=True)
     assert r["drones_home"] == 4 and r["reserve_violations"] == 0, r
     for k in range(4):
         phases = [x for x in map(json.loads, open(tmp_path / f"drone{k}.jsonl")) if "phase" in x]
