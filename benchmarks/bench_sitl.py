@@ -5,7 +5,7 @@
    (thread CPU time / wall time), with a receiver in another process draining the
    --out endpoint. Side by side: plain, signed, with link faults, and K = 4.
 2. Speed-up: the planner's K = 4 mission (paper-fixed, seed 0) flown step by step over
-   MAVLink by the scripted pilot (sitl_bridge.pilot) at increasing --speeds, --trials
+   MAVLink by the scripted pilot (ground.pilot) at increasing --speeds, --trials
    times each; a run is correct when every task is done in the grid world's number of
    steps (+-0.5), every drone's energy is within 1 % of the grid model and nothing
    violated the safety rules.

@@ -1,8 +1,8 @@
 """A simulated fleet speaking real MAVLink 2 on loopback (see docs/sitl.md).
 
 ``Fleet`` runs K ArduCopter-like vehicles behind one UDP socket; ``parse_faults``
-reads a fault-injection spec; ``ScriptedPilot`` (in ``sitl_bridge.pilot``) is a plain
-pymavlink companion used by the tests and the benchmark.
+reads a fault-injection spec. The scripted pilot and the planner flight that drive it
+from the ground side live in ``ground/`` (ground/pilot.py, ground/planner_flight.py).
 """
 from .fleet import Fleet, load_key
 from .faults import parse_faults, LinkFaultSpec

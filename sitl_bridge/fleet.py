@@ -337,7 +337,7 @@ class Fleet:
         dt = now - self._t
         if dt <= 0:
             return
-        for m in self.members:  # system-id order: the first drone gets the last unit (SPEC §3)
+        for m in self.members:  # system-id order: the first drone gets the last unit (docs/sitl.md, "What a vehicle does")
             m.v.advance(dt, now)
             m.v.check(now)
             if self.first_takeoff is None and m.v.airborne:
