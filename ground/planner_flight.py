@@ -15,6 +15,7 @@ import numpy as np
 
 from mission import Action, Missions, MissionEnv, Scenario, step_energy
 from mission.baselines import planner_policy
+from mission.errors import InputError
 from mission.grid import DISPLACEMENT
 
 from sitl_bridge.fleet import Fleet
@@ -46,7 +47,7 @@ def make_plan(s: Scenario, missions: Missions) -> Plan:
             task_steps = int(info["steps"][0])
             break
     if task_steps is None or env.remaining.sum() > 0:
-        raise ValueError("the planner does not finish this mission within max_steps")
+        raise InputError("the planner does not finish this mission within max_steps")
     pos = positions[-1].copy()
     base = np.array(s.base_xy)
     while not np.all(pos == base):  # everyone home along the cheapest route

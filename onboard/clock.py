@@ -19,6 +19,8 @@ from __future__ import annotations
 import math
 import time
 
+from mission.errors import InputError
+
 #: a stamp more than this far ahead of our estimate is refused (simulated seconds).
 MAX_JUMP_S = 120.0
 #: a stamp this far behind our estimate is refused (reordering on loopback is far smaller).
@@ -34,7 +36,7 @@ class _RealTime:
 class SimClock:
     def __init__(self, speed: float | None = None, source=None):
         if speed is not None and not (math.isfinite(speed) and speed > 0):
-            raise ValueError(f"speed must be a positive number, got {speed!r}")
+            raise InputError(f"speed must be a positive number, got {speed!r}")
         self.speed_hint = speed
         self.rate = speed or 1.0
         self._anchor: tuple[float, float] | None = None  # (sim seconds, wall seconds)

@@ -13,6 +13,8 @@ from __future__ import annotations
 import math
 import time
 
+from mission.errors import InputError
+
 
 class WallClock:
     """The real monotonic clock."""
@@ -42,7 +44,7 @@ class ManualClock:
 class SimClock:
     def __init__(self, speed: float = 1.0, source=None) -> None:
         if not speed > 0:
-            raise ValueError(f"speed must be > 0 (got {speed!r})")
+            raise InputError(f"speed must be > 0 (got {speed!r})")
         self.speed = float(speed)
         self.source = source if source is not None else WallClock()
         self._wall0 = self.source.monotonic()

@@ -31,14 +31,15 @@ def run(args) -> int:
     from trainer.run import Budget, train
     from export.bundle_writer import export_run
     from ground.fly import fly_mission, format_report
+    from mission.errors import InputError
     from modn.commands.train import format_eval
 
     s = scenario_from_args(args)
     if not args.time_budget > 0:
-        raise ValueError(f"--time-budget must be > 0, got {args.time_budget}")
+        raise InputError(f"--time-budget must be > 0, got {args.time_budget}")
     out = Path(args.out or f"runs/demo-{time.strftime('%Y%m%d-%H%M%S')}")
     if out.exists():
-        raise ValueError(f"{out} already exists; choose another --out")
+        raise InputError(f"{out} already exists; choose another --out")
     planner = baseline(s, "planner", missions=200, seed=10_000)
     print(f"scenario {s.name}: {s.grid_size}x{s.grid_size} grid, {s.n_drones} drones, {s.n_tasks} tasks, "
           f"battery {s.battery:g} units = {s.battery_wh:.1f} Wh, one step = {s.step_seconds:.2f} s; "

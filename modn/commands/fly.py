@@ -38,6 +38,7 @@ def run(args) -> int:
     from mission import presets
     from mission.missions import read_mission_file
     from ground.fly import fly_mission, format_report
+    from mission.errors import InputError
 
     scenario, missions = None, None
     if args.mission:
@@ -45,7 +46,7 @@ def run(args) -> int:
         if args.scenario:
             other = presets.get(args.scenario)
             if other.to_dict() != scenario.to_dict():
-                raise ValueError(f"--mission {args.mission} is for scenario {scenario.name!r}, not --scenario {args.scenario!r}")
+                raise InputError(f"--mission {args.mission} is for scenario {scenario.name!r}, not --scenario {args.scenario!r}")
     elif args.scenario:
         scenario = presets.get(args.scenario)
     key = os.urandom(32) if args.sign else None
