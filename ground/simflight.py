@@ -53,22 +53,30 @@ class SimFlight:
     ``fleet_scenario`` (default: the runtimes') and ``missions`` (default: seed 0's) are what
     the fleet flies; ``faults``/``signing_key`` as for Fleet; ``dt`` is the manual clock's
     step in simulated seconds (speed 1: the manual wall clock *is* simulated time).
+    ``runtimes`` may be empty (a fleet alone, with ``fleet_scenario``); ``listeners`` are
+    extra memory endpoints the fleet sends to, in ``flight.listeners``.
     """
 
     def __init__(self, runtimes, *, log_dir: str | Path | None = None, config: AgentConfig | None = None,
                  configs: list[AgentConfig] | None = None, fleet_scenario: Scenario | None = None,
                  missions: Missions | None = None, faults=None, signing_key: bytes | None = None,
-                 dt: float = 0.02, speed: float = 1.0, seed: int = 0, **fleet_kw) -> None:
-        s = runtimes[0].scenario
-        fs = fleet_scenario or s
+                 dt: float = 0.02, speed: float = 1.0, seed: int = 0,
+                 listeners: list[tuple[str, int]] = (), **fleet_kw) -> None:
+        if not runtimes and fleet_scenario is None:
+            raise ValueError("a flight without agents needs fleet_scenario")
+        fs = fleet_scenario or runtimes[0].scenario
+        s = runtimes[0].scenario if runtimes else fs
         self.clock, self.net, self.dt = ManualClock(), MemoryNet(), dt
-        self.links = [memory_link(self.net, self.clock, k, s.n_drones, speed, signing_key) for k in range(s.n_drones)]
-        self.log_paths = [None if log_dir is None else Path(log_dir) / f"drone{k}.jsonl" for k in range(s.n_drones)]
+        self.links = [memory_link(self.net, self.clock, k, s.n_drones, speed, signing_key) for k in range(len(runtimes))]
+        # other receivers of everything the fleet sends (a ground station, a raw listener in a test)
+        self.listeners = [self.net.endpoint(a) for a in listeners]
+        self.log_paths = [None if log_dir is None else Path(log_dir) / f"drone{k}.jsonl" for k in range(len(runtimes))]
         self.logs = [DecisionLog(None if p is None else str(p)) for p in self.log_paths]
         configs = configs or [config or AgentConfig(max_steps=6)] * len(runtimes)
         self.agents = [Agent(rt, k, self.links[k], self.logs[k], configs[k]) for k, rt in enumerate(runtimes)]
         self.fleet = Fleet(fs, missions if missions is not None else sample_missions(fs, 1, seed), seed=seed,
-                           speed=speed, outs=[l.address for l in self.links], faults=faults,
+                           speed=speed, outs=[l.address for l in self.links] + [e.address for e in self.listeners],
+                           faults=faults,
                            signing_key=signing_key, **fleet_kw)
         self.fleet.start(source=self.clock, sock=self.net.endpoint(FLEET_ADDRESS))
         self.summaries: list[dict | None] = [None] * len(self.agents)

@@ -64,3 +64,21 @@ def test_pump_needs_a_fleet_started_on_a_manual_clock():
             fleet.pump()
     finally:
         fleet.stop()
+
+
+def test_a_flight_without_agents_feeds_its_listeners():
+    from support.simflight import SimFlight
+
+    s = presets.get("tiny")
+    flight = SimFlight([], fleet_scenario=s, listeners=[("127.0.0.1", 14550)])
+    assert flight.run_until(lambda: flight.now() >= 2.0, 5.0)
+    from pymavlink.dialects.v20 import common as M
+
+    parser = M.MAVLink(None)
+    heard = set()
+    while flight.listeners[0].pending():
+        data, _ = flight.listeners[0].recvfrom()
+        heard |= {(m.get_srcSystem(), m.get_type()) for m in parser.parse_buffer(data) or []}
+    assert {(k, t) for k in (1, 2) for t in ("HEARTBEAT", "LOCAL_POSITION_NED", "BATTERY_STATUS")} <= heard
+    truth = flight.close()
+    assert not truth["all_tasks_done"] and len(truth["drones"]) == s.n_drones
