@@ -60,7 +60,7 @@ class SimFlight:
     def __init__(self, runtimes, *, log_dir: str | Path | None = None, config: AgentConfig | None = None,
                  configs: list[AgentConfig] | None = None, fleet_scenario: Scenario | None = None,
                  missions: Missions | None = None, faults=None, signing_key: bytes | None = None,
-                 dt: float = 0.02, speed: float = 1.0, seed: int = 0,
+                 dt: float = 0.05, speed: float = 1.0, seed: int = 0,
                  listeners: list[tuple[str, int]] = (), **fleet_kw) -> None:
         if not runtimes and fleet_scenario is None:
             raise ValueError("a flight without agents needs fleet_scenario")
