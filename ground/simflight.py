@@ -76,8 +76,7 @@ class SimFlight:
         self.agents = [Agent(rt, k, self.links[k], self.logs[k], configs[k]) for k, rt in enumerate(runtimes)]
         self.fleet = Fleet(fs, missions if missions is not None else sample_missions(fs, 1, seed), seed=seed,
                            speed=speed, outs=[l.address for l in self.links] + [e.address for e in self.listeners],
-                           faults=faults,
-                           signing_key=signing_key, **fleet_kw)
+                           faults=faults, signing_key=signing_key, **fleet_kw)
         self.fleet.start(source=self.clock, sock=self.net.endpoint(FLEET_ADDRESS))
         self.summaries: list[dict | None] = [None] * len(self.agents)
         self.hooks: list = []  # called as hook(flight) once per step, before the agents run
