@@ -34,6 +34,7 @@ from onboard.clock import SimClock  # noqa: E402
 from onboard.link import Link  # noqa: E402
 from onboard.loop import Agent, AgentConfig, Phase  # noqa: E402
 from onboard.runtime import load_bundle  # noqa: E402
+from wire import taskboard  # noqa: E402
 
 SCENARIOS = ("paper-fixed", "density-10", "grid-8")
 
@@ -71,11 +72,8 @@ class Radio:
             out.append(self._pack(k, M.MAVLink_local_position_ned_message(ms, float(north), float(east), -s.altitude_m, 0, 0, 0)))
             out.append(self._pack(k, M.MAVLink_battery_status_message(0, 0, 0, 0, [65535] * 10, 0, 0, hj, 90)))
         if board:
-            out.append(self._pack(0, M.MAVLink_named_value_int_message(ms, b"TASKS", s.n_tasks)))
             cells_t = list(s.task_cells or [c for c in range(s.n_cells) if c != s.base_index][: s.n_tasks])
-            for j, c in enumerate(cells_t):
-                out.append(self._pack(0, M.MAVLink_named_value_int_message(ms, f"T{j}_CELL".encode(), c)))
-                out.append(self._pack(0, M.MAVLink_named_value_int_message(ms, f"T{j}_REM".encode(), 3)))
+            out.extend(self._pack(0, m) for m in taskboard.encode(ms, [(c, 3) for c in cells_t]))
         return b"".join(out)
 
     def drain(self) -> int:

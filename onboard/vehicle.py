@@ -7,26 +7,16 @@ step's setpoint a few times per step, which is not repeating an old decision.
 """
 from __future__ import annotations
 
-from enum import IntEnum
-
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mission import DISPLACEMENT, Action, Scenario
 from mission.geo import cell_to_ned
+from wire.ids import CommandState, CopterMode  # noqa: F401  (CopterMode: onboard/loop.py imports it from here)
 
 from .link import Link
 
 ACCEPTED = (mavlink2.MAV_RESULT_ACCEPTED, mavlink2.MAV_RESULT_IN_PROGRESS)
-
-
-class CopterMode(IntEnum):
-    """ArduCopter custom modes the contract uses."""
-
-    GUIDED = 4
-    LOITER = 5
-    RTL = 6
-    LAND = 9
 
 
 class Pending:
@@ -40,27 +30,27 @@ class Pending:
         self.last_at = -np.inf
         self.result: int | None = None
 
-    def tick(self, now: float) -> str:
-        """'acked', 'rejected' (a final refusal), 'waiting', or 'gave_up' after ``tries`` sends."""
+    def tick(self, now: float) -> CommandState:
+        """ACKED, REJECTED (a final refusal), WAITING, or GAVE_UP after ``tries`` sends."""
         if self.first_at is not None:
             # any acceptance counts: on a lossy link a re-sent command may be refused only because
             # its first copy already worked (a second TAKEOFF while climbing is FAILED)
             acks = self.link.acks_for(self.command, self.first_at)
             if any(a.result in ACCEPTED for a in acks):
                 self.result = mavlink2.MAV_RESULT_ACCEPTED
-                return "acked"
+                return CommandState.ACKED
             final = [a for a in acks if a.result != mavlink2.MAV_RESULT_TEMPORARILY_REJECTED]
             if final:
                 self.result = final[-1].result
-                return "rejected"
+                return CommandState.REJECTED
         if now - self.last_at >= self.retry_s:
             if self.sent >= self.tries:
-                return "gave_up"
+                return CommandState.GAVE_UP
             if self.link.command(self.command, *self.params):
                 self.sent += 1
                 self.first_at = now if self.first_at is None else self.first_at
             self.last_at = now
-        return "waiting"
+        return CommandState.WAITING
 
 
 class Vehicle:
@@ -115,7 +105,7 @@ class Vehicle:
             cmd = mavlink2.MAV_CMD_IMAGE_START_CAPTURE if on else mavlink2.MAV_CMD_IMAGE_STOP_CAPTURE
             # start: camera 0, no interval, unlimited images (the contract's payload is "on until stopped")
             self._capture = self.command(cmd, 0, 0, 0) if on else self.command(cmd, 0)
-        if self._capture is not None and self._capture.tick(now) != "waiting":
+        if self._capture is not None and self._capture.tick(now) is not CommandState.WAITING:
             self._capture = None
 
     def hold_here(self, pos: np.ndarray) -> None:
@@ -126,7 +116,7 @@ class Vehicle:
         """Re-send the current step's setpoint and keep any capture command retrying."""
         if self.target is not None:
             self.link.position_target(*self.target)
-        if self._capture is not None and self._capture.tick(now) != "waiting":
+        if self._capture is not None and self._capture.tick(now) is not CommandState.WAITING:
             self._capture = None
 
     def stop(self) -> None:

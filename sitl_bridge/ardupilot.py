@@ -3,21 +3,9 @@ mode numbers, heartbeat flags, sensor bits, the capability bits and a small,
 real-named parameter table. Numbers are ArduCopter's (Copter 4.x)."""
 from __future__ import annotations
 
-from enum import IntEnum
-
 from pymavlink.dialects.v20 import common as mavlink
 
-
-class CopterMode(IntEnum):
-    """ArduCopter custom_mode numbers the simulated vehicle implements."""
-
-    STABILIZE = 0
-    ALT_HOLD = 2
-    GUIDED = 4
-    LOITER = 5
-    RTL = 6
-    LAND = 9
-    BRAKE = 17
+from wire.ids import CopterMode  # the mode numbers are the contract's (docs/mavlink.md)
 
 
 #: modes that simply hold position in the air (no pilot sticks in a simulation)

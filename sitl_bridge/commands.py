@@ -12,14 +12,13 @@ import math
 from pymavlink.dialects.v20 import common as mavlink
 
 from mission.geo import latlon_to_ned
+from wire.ids import COMPANION_COMPONENT, POSITION_IGNORED_BITS, VEHICLE_COMPONENT
 
 from .ardupilot import FORCE_DISARM, HOME_ALT_AMSL_M, CopterMode
 from .telemetry import Telemetry
 from .vehicle import Vehicle
 
 M = mavlink
-COMPANION_COMPID = M.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
-POSITION_IGNORED = 0b111  # type_mask bits: x, y, z ignored
 SET_MODE_MSG_ID = M.MAVLINK_MSG_ID_SET_MODE  # ArduCopter acks SET_MODE with command = 11
 
 
@@ -62,14 +61,14 @@ class CommandHandler:
             return msg.get_type() == "HEARTBEAT" and msg.get_srcSystem() == self.v.sysid
         if ts not in (0, self.v.sysid):
             return False
-        return getattr(msg, "target_component", 0) in (0, M.MAV_COMP_ID_AUTOPILOT1)
+        return getattr(msg, "target_component", 0) in (0, VEHICLE_COMPONENT)
 
     def handle(self, msg, now: float) -> list:
         """Act on one message addressed to this vehicle; returns the replies."""
         fn = self.handlers.get(msg.get_type())
         if fn is None:
             return []
-        if msg.get_srcSystem() == self.v.sysid and msg.get_srcComponent() == COMPANION_COMPID:
+        if msg.get_srcSystem() == self.v.sysid and msg.get_srcComponent() == COMPANION_COMPONENT:
             self.v.heard_companion(now)  # heartbeat, setpoint or command: the companion is alive
         return fn(msg, now)
 
@@ -147,7 +146,7 @@ class CommandHandler:
 
     # ------------------------------------------------------------------ GUIDED targets (not acked, as ArduCopter)
     def _target_local(self, msg, now):
-        if msg.type_mask & POSITION_IGNORED:
+        if msg.type_mask & POSITION_IGNORED_BITS:
             return []  # velocity / acceleration control is not simulated
         v = self.v
         if msg.coordinate_frame == M.MAV_FRAME_LOCAL_NED:
@@ -163,7 +162,7 @@ class CommandHandler:
         return []
 
     def _target_global(self, msg, now):
-        if msg.type_mask & POSITION_IGNORED:
+        if msg.type_mask & POSITION_IGNORED_BITS:
             return []
         if msg.coordinate_frame not in (M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                                         M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_RELATIVE_ALT):

@@ -25,6 +25,8 @@ from __future__ import annotations
 import random
 from dataclasses import dataclass, field, replace
 
+from wire.ids import LinkDirection
+
 KEYS = {"drop", "delay", "dup", "reorder", "reorder_s", "blackout", "dir", "mute", "drain"}
 
 
@@ -109,7 +111,7 @@ def parse_faults(spec: str | None, n_vehicles: int) -> dict[int, LinkFaultSpec]:
             elif key == "blackout":
                 changes[key] = _windows(val)
             elif key == "dir":
-                if val not in ("up", "down", "both"):
+                if val not in (LinkDirection.UP, LinkDirection.DOWN, "both"):
                     raise ValueError(f"fault dir={val!r}: must be up, down or both")
                 changes[key] = val
         for i in ids:
@@ -142,9 +144,10 @@ class Link:
     def muted(self, now: float) -> bool:
         return self.spec.mute is not None and now >= self.spec.mute
 
-    def schedule(self, now: float, direction: str) -> list[float]:
-        """Delivery times of one packet sent at ``now`` ('up' = to the vehicle); [] = lost."""
-        stats = self.up if direction == "up" else self.down
+    def schedule(self, now: float, direction: LinkDirection | str) -> list[float]:
+        """Delivery times of one packet sent at ``now`` (UP = to the vehicle); [] = lost."""
+        direction = LinkDirection(direction)
+        stats = self.up if direction is LinkDirection.UP else self.down
         if self.muted(now):
             stats.muted += 1
             return []

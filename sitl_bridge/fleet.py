@@ -26,63 +26,27 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink
 
 from mission import Missions, Scenario, sample_missions
+from wire.framing import MAX_DATAGRAM, FrameReader, pack_datagrams
+from wire.ids import COMPANION_COMPONENT, VEHICLE_COMPONENT
+from wire.signing import load_key, sign_outgoing
+from wire.signing import signing_timestamp as signing_now  # the name sitl_bridge/pilot.py imports
 
 from .clock import SimClock
 from .commands import CommandHandler
 from .faults import Link, LinkFaultSpec, parse_faults
 from .report import build_report
-from .signing import SignatureChecker
 from .telemetry import DEFAULT_RATES_HZ, Telemetry
 from .vehicle import Vehicle, VehicleConfig
 from .world import World
 
-MAX_DATAGRAM = 1400
 MAX_PEERS = 16
 QUEUE_RESOLUTION_S = 0.005  # wall seconds: how finely delayed packets are released
-SIGNING_EPOCH = 1420070400  # MAVLink signing timestamps count 10 us since 2015-01-01
-
-
-def signing_now() -> int:
-    return int((time.time() - SIGNING_EPOCH) * 100_000)
-
-
 def _resolve(host: str) -> str:
     """An IPv4 address for ``host``, looked up once (not on every sendto)."""
     try:
         return socket.gethostbyname(str(host))
     except OSError:
         raise ValueError(f"--out host {host!r} cannot be resolved to an IPv4 address") from None
-
-
-def load_key(key: bytes | str | Path) -> bytes:
-    """A 32-byte signing key: bytes, or the path of a file holding 32 raw bytes or 64 hex digits."""
-    if not isinstance(key, bytes):
-        try:
-            key = Path(key).read_bytes()
-        except OSError as exc:
-            raise ValueError(f"cannot read signing key file {key}: {exc.strerror}") from None
-        text = key.strip()
-        if len(text) == 64:
-            try:
-                key = bytes.fromhex(text.decode("ascii"))
-            except (UnicodeDecodeError, ValueError):
-                pass
-    if len(key) != 32:
-        raise ValueError(f"a MAVLink signing key is 32 bytes (or 64 hex digits in a file), got {len(key)} bytes")
-    return key
-
-
-def parse_datagram(parser, data: bytes) -> list:
-    """Every message in one datagram. A UDP datagram holds whole packets, so whatever a bad
-    datagram leaves in the parser's buffer is dropped instead of corrupting the next one."""
-    try:
-        msgs = parser.parse_buffer(data) or []
-    except Exception:  # a hostile datagram must not stop the fleet
-        msgs = []
-    parser.buf, parser.buf_index = bytearray(), 0
-    parser.expected_length = mavlink.HEADER_LEN_V1 + 2
-    parser.have_prefix_error = False
-    return [m for m in msgs if m.get_type() != "BAD_DATA"]
 
 
 class _Collector:
@@ -102,19 +66,14 @@ class _Member:
         self.v, self.tm, self.link = vehicle, telemetry, link
         self.cmd = CommandHandler(vehicle, telemetry)
         self.out = _Collector()
-        self.mav = mavlink.MAVLink(self.out, srcSystem=vehicle.sysid, srcComponent=mavlink.MAV_COMP_ID_AUTOPILOT1)
-        self.mav.robust_parsing = True
-        self.rejected = 0  # packets that did not decode (corrupt) or failed the signature check
-        self.checker = SignatureChecker(key) if key is not None else None
-        if key is not None:  # outgoing: pymavlink signs; incoming: self.checker verifies
-            self.parser = mavlink.MAVLink(None, srcSystem=vehicle.sysid, srcComponent=mavlink.MAV_COMP_ID_AUTOPILOT1)
-            self.parser.robust_parsing = True
-            self.mav.signing.secret_key = key
-            self.mav.signing.sign_outgoing = True
-            self.mav.signing.link_id = 0
-            self.mav.signing.timestamp = signing_now()
-        else:
-            self.parser = self.mav
+        self.mav = mavlink.MAVLink(self.out, srcSystem=vehicle.sysid, srcComponent=VEHICLE_COMPONENT)
+        self.rejected = 0  # packets that failed the signature check
+        # incoming: a reader per vehicle, so each has its own signing streams (verify, then record);
+        # MAVLink 1 accepted as ArduPilot does. Outgoing: pymavlink signs.
+        self.reader = FrameReader(key, mavlink1=True)
+        self.checker = self.reader.checker
+        if key is not None:
+            sign_outgoing(self.mav, key, link_id=0)
 
     def encode(self, msgs: list) -> list[bytes]:
         for m in msgs:
@@ -226,9 +185,9 @@ class Fleet:
         return {
             "event": "started", "fleet": f"{host}:{port}", "speed": self.speed,
             "scenario": self.scenario.name, "seed": self.seed,
-            "vehicles": [{"sysid": m.v.sysid, "compid": mavlink.MAV_COMP_ID_AUTOPILOT1, "drone": m.v.index,
+            "vehicles": [{"sysid": m.v.sysid, "compid": VEHICLE_COMPONENT, "drone": m.v.index,
                           "address": f"{host}:{port}",  # every vehicle speaks from the fleet's socket
-                          "companion_compid": mavlink.MAV_COMP_ID_ONBOARD_COMPUTER} for m in self.members],
+                          "companion_compid": COMPANION_COMPONENT} for m in self.members],
             "outs": [f"{h}:{p}" for h, p in self.outs],
             "tasks": [{"cell": list(t.cell), "length": t.length} for t in self.world.tasks],
             "signing": self.key is not None,
@@ -262,8 +221,7 @@ class Fleet:
         tick_wall = min(0.05, 0.5 / (self.speed * self.max_rate))
         next_tick = time.monotonic()
         cpu0 = time.thread_time()
-        router = mavlink.MAVLink(None)
-        router.robust_parsing = True
+        router = FrameReader(mavlink1=True)  # splits and decodes for routing; each vehicle checks signatures
         try:
             while not self._stop.is_set():
                 wall = time.monotonic()
@@ -329,15 +287,7 @@ class Fleet:
         if not batch:
             return
         dests = self.outs + self.peers
-        datagrams, cur, size = [], [], 0
-        for p in batch:
-            if size + len(p) > MAX_DATAGRAM and cur:
-                datagrams.append(b"".join(cur))
-                cur, size = [], 0
-            cur.append(p)
-            size += len(p)
-        datagrams.append(b"".join(cur))
-        for d in datagrams:
+        for d in pack_datagrams(batch, MAX_DATAGRAM):
             for addr in dests:
                 try:
                     self._sock.sendto(d, addr)
@@ -367,8 +317,8 @@ class Fleet:
                 continue
             if addr not in self.outs and addr not in self.peers and len(self.peers) < MAX_PEERS:
                 self.peers.append(addr)
-            for msg in parse_datagram(router, data):
-                raw = bytes(msg.get_msgbuf())
+            for frame in router.read(data):
+                msg, raw = frame.msg, frame.raw
                 for i in self._targets(msg):
                     for t in self.members[i].link.schedule(now, "up"):
                         if t <= now:
@@ -387,12 +337,13 @@ class Fleet:
         return [ts - 1] if 1 <= ts <= len(self.members) else []
 
     def _handle(self, i: int, raw: bytes, now: float, batch: list[bytes]) -> None:
-        """One packet reaches vehicle i: its own parser checks the signature, then it acts."""
+        """One packet reaches vehicle i: its own reader checks the signature, then it acts."""
         m = self.members[i]
-        if m.checker is not None and not m.checker.check(raw, m.mav.signing.timestamp):
+        frames = m.reader.read(raw, m.mav.signing.timestamp)
+        if m.checker is not None and not frames:
             m.rejected += 1
             return
-        for msg in parse_datagram(m.parser, raw):
+        for msg in (f.msg for f in frames):
             if m.cmd.addressed(msg):
                 replies = m.cmd.handle(msg, now)
                 if replies:

@@ -12,6 +12,7 @@ import math
 from pymavlink.dialects.v20 import common as mavlink
 
 from mission.geo import home_latlon, ned_to_latlon
+from wire import taskboard
 
 from .ardupilot import (CAPABILITIES, FLIGHT_SW_VERSION, HOME_ALT_AMSL_M, SENSOR_BATTERY, SENSOR_GEOFENCE,
                         SENSORS_PRESENT, base_mode)
@@ -190,9 +191,6 @@ class Telemetry:
     def progress(self, now: float) -> list:
         """NAMED_VALUE_INT task progress: TASKS, then T{j}_CELL and T{j}_REM for every task."""
         self.progress_version = self.world.version
-        ms, n = self._ms(now), self.s.grid_size
-        out = [M.MAVLink_named_value_int_message(ms, b"TASKS", len(self.world.tasks))]
-        for t in self.world.tasks:
-            out.append(M.MAVLink_named_value_int_message(ms, f"T{t.index}_CELL".encode(), t.cell[0] * n + t.cell[1]))
-            out.append(M.MAVLink_named_value_int_message(ms, f"T{t.index}_REM".encode(), t.remaining))
-        return out
+        n = self.s.grid_size
+        # world.tasks[j].index == j (sitl_bridge/world.py), the board's task numbering
+        return taskboard.encode(self._ms(now), [(taskboard.cell_index(*t.cell, n), t.remaining) for t in self.world.tasks])

@@ -7,14 +7,10 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from wire.address import free_udp_port as free_port  # the name tests and benchmarks use
+
 from .fleet import Fleet
 from .pilot import ScriptedPilot
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @contextlib.contextmanager

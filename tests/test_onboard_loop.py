@@ -18,7 +18,7 @@ from onboard.log import DecisionLog
 from onboard.loop import Agent, AgentConfig
 from onboard.runtime import load_bundle
 from sitl_bridge.fleet import Fleet
-from test_onboard_fakes import FakeRadio
+from support.radio import FakeRadio
 
 # real-time MAVLink over loopback on a shared 2-core machine: a starved thread can miss a
 # timing bound now and then; a failure that repeats three times is a real one

@@ -10,7 +10,7 @@ from mission.geo import cell_to_ned
 from onboard.clock import SimClock
 from onboard.link import Link
 from onboard.world import BundleMismatch, WorldModel
-from test_onboard_fakes import FakeRadio, pump
+from support.radio import FakeRadio, pump
 
 S = presets.get("paper-fixed")
 

@@ -31,14 +31,15 @@ def add_arguments(p) -> None:
 def run(args) -> int:
     import signal
 
-    from onboard.link import Link, read_signing_key
+    from onboard.link import Link
+    from wire.signing import load_key
     from onboard.clock import SimClock
     from onboard.log import DecisionLog, print_json
     from onboard.loop import Agent, AgentConfig
     from onboard.runtime import load_bundle
 
     runtime = load_bundle(args.bundle, drone=args.drone)
-    key = read_signing_key(args.signing_key) if args.signing_key else None
+    key = load_key(args.signing_key) if args.signing_key else None
     if args.max_steps is not None and args.max_steps < 1:
         raise ValueError(f"--max-steps must be >= 1, got {args.max_steps}")
     connect = args.connect or f"udpin:127.0.0.1:{14551 + args.drone}"

@@ -52,15 +52,10 @@ def add_arguments(p) -> None:
 
 
 def parse_endpoint(text: str) -> tuple[str, int]:
-    """udp:HOST:PORT, udpout:HOST:PORT, HOST:PORT or PORT -> (host, port)."""
-    parts = text.split(":")
-    if parts[0] in ("udp", "udpout"):
-        parts = parts[1:]
-    if len(parts) == 1:
-        parts = ["127.0.0.1"] + parts
-    if len(parts) != 2 or not parts[1].isdigit() or not 0 < int(parts[1]) < 65536:
-        raise ValueError(f"--out/--bind {text!r}: expected udp:HOST:PORT, HOST:PORT or PORT (port 1..65535)")
-    return parts[0] or "127.0.0.1", int(parts[1])
+    """--out: udp:HOST:PORT, udpout:HOST:PORT, HOST:PORT or PORT -> (host, port)."""
+    from wire.address import Kind, parse_address
+
+    return parse_address(text, "--out", kinds=(Kind.UDPOUT,), bare=Kind.UDPOUT).hostport
 
 
 def parse_rates(items: list[str]) -> dict[int, float]:
@@ -102,10 +97,10 @@ def _check_writable(path: str) -> None:
 
 
 def _bind(text: str) -> tuple[str, int]:
-    host, _, port = text.rpartition(":")
-    if not host or not port.isdigit() or not 0 <= int(port) < 65536:
-        raise ValueError(f"--bind {text!r}: expected HOST:PORT (port 0 = any free port)")
-    return host, int(port)
+    """--bind: the fleet's own socket, HOST:PORT (port 0 = any free port)."""
+    from wire.address import Kind, parse_address
+
+    return parse_address(text, "--bind", kinds=(Kind.UDPIN,), bare=Kind.UDPIN, port_zero=True).hostport
 
 
 def run(args) -> int:
@@ -113,7 +108,8 @@ def run(args) -> int:
 
     from mission.missions import read_mission_file
     from sitl_bridge.faults import parse_faults
-    from sitl_bridge.fleet import Fleet, load_key
+    from sitl_bridge.fleet import Fleet
+    from wire.signing import load_key
     from sitl_bridge.report import write_json_atomic
     from sitl_bridge.vehicle import VehicleConfig
 

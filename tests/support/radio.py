@@ -1,4 +1,4 @@
-"""Test support for the onboard tests: a scripted radio that sends fleet-like MAVLink frames
+"""Test support for the onboard tests (tests/onboard/, moved from tests/test_onboard_fakes.py): a scripted radio that sends fleet-like MAVLink frames
 from one real UDP socket on loopback (the fleet's shape: every vehicle's frames from one
 socket), and reads what the companion sends back. No physics: tests script the values."""
 from __future__ import annotations
@@ -8,6 +8,10 @@ import socket
 import time
 
 from pymavlink.dialects.v20 import common as mavlink2
+
+from wire import taskboard
+from wire.ids import VEHICLE_COMPONENT
+from wire.signing import sign_outgoing
 
 M = mavlink2
 
@@ -20,12 +24,9 @@ class FakeRadio:
         self.sock.setblocking(False)
         self.mavs = {}
         for sysid in range(1, n_vehicles + 1):
-            mav = M.MAVLink(None, srcSystem=sysid, srcComponent=M.MAV_COMP_ID_AUTOPILOT1)
+            mav = M.MAVLink(None, srcSystem=sysid, srcComponent=VEHICLE_COMPONENT)
             if key is not None:
-                mav.signing.secret_key = key
-                mav.signing.sign_outgoing = True
-                mav.signing.link_id = sysid
-                mav.signing.timestamp = int((time.time() - 1420070400) * 100_000)  # MAVLink's signing clock
+                sign_outgoing(mav, key, link_id=sysid)
             self.mavs[sysid] = mav
         self._rx = M.MAVLink(None)
 
@@ -58,11 +59,8 @@ class FakeRadio:
         self.send(sysid, M.MAVLink_battery_status_message(0, 0, 0, 0, [65535] * 10, 0, 0, hj, 90))
 
     def tasks(self, sysid: int, t_s: float, cells: list[int], remaining: list[int]) -> None:
-        ms = int(t_s * 1000)
-        self.send(sysid, M.MAVLink_named_value_int_message(ms, b"TASKS", len(cells)))
-        for j, (c, r) in enumerate(zip(cells, remaining)):
-            self.send(sysid, M.MAVLink_named_value_int_message(ms, f"T{j}_CELL".encode(), c))
-            self.send(sysid, M.MAVLink_named_value_int_message(ms, f"T{j}_REM".encode(), r))
+        for msg in taskboard.encode(int(t_s * 1000), zip(cells, remaining)):
+            self.send(sysid, msg)
 
     def received(self, wait_s: float = 0.05) -> list:
         """Every message the companion sent us since the last call."""

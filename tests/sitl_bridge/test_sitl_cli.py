@@ -19,7 +19,7 @@ from sitl_bridge.testing import RawListener
 # timing bound now and then; a failure that repeats three times is a real one
 pytestmark = pytest.mark.flaky(reruns=2)
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def modn(*args, **kw):

@@ -9,8 +9,10 @@ import pytest
 from pymavlink.dialects.v20 import common as M
 
 from onboard.clock import SimClock
-from onboard.link import COMPANION_COMPONENT, Link, parse_url, read_signing_key
-from test_onboard_fakes import FakeRadio, pump
+from onboard.link import Link, parse_url
+from support.radio import FakeRadio, pump
+from wire.ids import COMPANION_COMPONENT
+from wire.signing import load_key
 
 
 
@@ -114,11 +116,11 @@ def test_url_and_key_files(tmp_path):
     (tmp_path / "raw").write_bytes(key)
     (tmp_path / "hex").write_text(key.hex() + "\n")
     (tmp_path / "short").write_bytes(b"123")
-    assert read_signing_key(str(tmp_path / "raw")) == key == read_signing_key(str(tmp_path / "hex"))
+    assert load_key(str(tmp_path / "raw")) == key == load_key(str(tmp_path / "hex"))
     with pytest.raises(ValueError, match="32 raw bytes"):
-        read_signing_key(str(tmp_path / "short"))
+        load_key(str(tmp_path / "short"))
     with pytest.raises(ValueError, match="cannot read"):
-        read_signing_key(str(tmp_path / "missing"))
+        load_key(str(tmp_path / "missing"))
 
 
 def test_signing_rejects_unsigned_wrongly_signed_and_replayed_frames():

@@ -13,7 +13,7 @@ from mission import Action, DISPLACEMENT, Missions, presets, step_energy
 from mission.geo import cell_to_ned
 from sitl_bridge.ardupilot import CopterMode
 from sitl_bridge.faults import Link, LinkFaultSpec, parse_faults
-from sitl_bridge.signing import SignatureChecker
+from wire.signing import SignatureChecker
 from sitl_bridge.vehicle import Vehicle, VehicleConfig
 from sitl_bridge.world import World
 

@@ -1,0 +1,118 @@
+"""Datagram -> verified MAVLink frames, every dropped byte or frame counted by reason
+(docs/mavlink.md, "Datagrams"). The companion link and the simulated fleet both read with it.
+
+Why our own splitter instead of feeding pymavlink's stream parser:
+* a UDP datagram holds whole frames, so nothing may carry over from one datagram to the
+  next (garbage in one datagram cannot corrupt the next frame), and no parser state has
+  to be reset by hand;
+* every way a frame can be bad is counted separately (garbage bytes, truncated, bad CRC,
+  MAVLink 1, unknown message id, and with a key: unsigned, bad signature, replayed,
+  stale), which the tests and the reports show;
+* the signature is checked by :class:`wire.signing.SignatureChecker` (verify, then record).
+pymavlink still does the decoding and the CRC (``MAVLink.decode``, with CRC_EXTRA).
+"""
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from .signing import SIGNATURE_LEN, SignatureChecker, Verdict
+
+MAGIC_V2, MAGIC_V1 = mavlink.PROTOCOL_MARKER_V2, mavlink.PROTOCOL_MARKER_V1
+HEADER_LEN_V2, HEADER_LEN_V1, CRC_LEN = 10, 6, 2
+#: what ArduPilot's UDP ports put in one datagram at most (several whole frames)
+MAX_DATAGRAM = 1400
+
+
+@dataclass(frozen=True)
+class Frame:
+    msg: object  # the decoded pymavlink message
+    raw: bytes   # the frame's bytes as received (signature included)
+
+
+class FrameReader:
+    """Splits datagrams into decoded frames. With ``key``, only frames whose signature
+    verifies (and are fresh) come out. ``mavlink1=True`` also accepts MAVLink 1 frames
+    (a vehicle, like ArduPilot, answers both; the companion speaks MAVLink 2 only).
+    ``stats`` counts 'datagrams', 'frames' and every reason a byte or frame was dropped."""
+
+    def __init__(self, key: bytes | None = None, mavlink1: bool = False, stats: Counter | None = None) -> None:
+        self.checker = SignatureChecker(key) if key is not None else None
+        self.mavlink1 = mavlink1
+        self.stats: Counter = Counter() if stats is None else stats  # a caller may share its own counters
+        self._decoder = mavlink.MAVLink(None)  # decodes only; it never holds the key (the checker does)
+
+    def __repr__(self) -> str:  # never show the key
+        return f"FrameReader(signed={self.checker is not None}, mavlink1={self.mavlink1})"
+
+    def read(self, data: bytes, own_timestamp: int = 0) -> list[Frame]:
+        """Every good frame of one datagram, in order. ``own_timestamp`` is the receiver's
+        signing clock (a new signed stream may start at most one minute behind it)."""
+        self.stats["datagrams"] += 1
+        out: list[Frame] = []
+        i, n = 0, len(data)
+        while i < n:
+            flen = self._frame_length(data, i)
+            if flen is None:
+                i += 1  # resynchronise on the next byte
+                continue
+            raw = bytes(data[i:i + flen])
+            try:
+                msg = self._decoder.decode(bytearray(raw))  # checks length and CRC
+            except Exception:  # MAVError, struct errors: anything a hostile frame provokes
+                self.stats["bad_crc"] += 1
+                i += 1
+                continue
+            i += flen
+            if isinstance(msg, mavlink.MAVLink_unknown):
+                self.stats["unknown_msgid"] += 1
+                continue
+            if self.checker is not None:
+                verdict = self.checker.verdict(raw, own_timestamp)
+                if verdict is not Verdict.GOOD:
+                    self.stats[verdict.value] += 1
+                    continue
+            self.stats["frames"] += 1
+            out.append(Frame(msg, raw))
+        return out
+
+    def _frame_length(self, data: bytes, i: int) -> int | None:
+        """The length of the frame starting at ``data[i]``, or None (counted) if none starts there."""
+        n, magic = len(data), data[i]
+        if magic == MAGIC_V1:
+            if not self.mavlink1:
+                self.stats["mavlink1"] += 1  # MAVLink 2 only
+                return None
+            if n - i < HEADER_LEN_V1 + CRC_LEN:
+                self.stats["truncated"] += 1
+                return None
+            flen = HEADER_LEN_V1 + data[i + 1] + CRC_LEN
+        elif magic == MAGIC_V2 and n - i >= HEADER_LEN_V2 + CRC_LEN:
+            incompat = data[i + 2]
+            if incompat & ~mavlink.MAVLINK_IFLAG_SIGNED:
+                self.stats["garbage_bytes"] += 1  # an incompatibility flag we do not know: not a frame
+                return None
+            flen = HEADER_LEN_V2 + data[i + 1] + CRC_LEN + (SIGNATURE_LEN if incompat & mavlink.MAVLINK_IFLAG_SIGNED else 0)
+        else:
+            self.stats["garbage_bytes"] += 1
+            return None
+        if i + flen > n:
+            self.stats["truncated"] += 1
+            return None
+        return flen
+
+
+def pack_datagrams(packets: list[bytes], max_bytes: int = MAX_DATAGRAM) -> list[bytes]:
+    """Whole frames packed in order into datagrams of at most ``max_bytes`` (a longer frame goes alone)."""
+    datagrams, cur, size = [], [], 0
+    for p in packets:
+        if size + len(p) > max_bytes and cur:
+            datagrams.append(b"".join(cur))
+            cur, size = [], 0
+        cur.append(p)
+        size += len(p)
+    if cur:
+        datagrams.append(b"".join(cur))
+    return datagrams
