@@ -83,7 +83,9 @@ def parse_address(text: str, flag: str, kinds: tuple[Kind, ...] = tuple(Kind), b
     prefix, sep, rest = text.partition(":")
     kind = _PREFIX.get(prefix.lower()) if sep else None
     if kind is None:
-        if Kind.SERIAL in kinds and _looks_serial(text):
+        if _looks_serial(text):
+            if Kind.SERIAL not in kinds:
+                raise bad("serial is not accepted here")
             return _serial(text, bad)
         if bare is None:
             raise bad("no known kind (tcp:, udpin:, udpout:)" if sep else "not an address")
