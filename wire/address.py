@@ -24,6 +24,16 @@ BAUD_RATES = (9600, 19200, 38400, 57600, 100000, 111100, 115200, 230400, 256000,
               1500000, 2000000)
 
 
+#: default endpoints of `modn sitl` (docs/mavlink.md, "Default endpoints"): ground stations
+#: listen on 14550 (QGroundControl, MAVProxy), drone k's companion on 14551 + k
+GCS_PORT = 14550
+COMPANION_BASE_PORT = 14551
+
+
+def companion_port(drone: int) -> int:
+    return COMPANION_BASE_PORT + drone
+
+
 class Kind(str, Enum):
     SERIAL = "serial"
     TCP = "tcp"

@@ -32,6 +32,7 @@ def run(args) -> int:
     import signal
 
     from onboard.link import Link
+    from wire.address import companion_port
     from wire.signing import load_key
     from onboard.clock import SimClock
     from onboard.log import DecisionLog, print_json
@@ -42,7 +43,7 @@ def run(args) -> int:
     key = load_key(args.signing_key) if args.signing_key else None
     if args.max_steps is not None and args.max_steps < 1:
         raise ValueError(f"--max-steps must be >= 1, got {args.max_steps}")
-    connect = args.connect or f"udpin:127.0.0.1:{14551 + args.drone}"
+    connect = args.connect or f"udpin:127.0.0.1:{companion_port(args.drone)}"
     link = Link(args.drone, runtime.scenario.n_drones, connect, signing_key=key, clock=SimClock(args.speed))
     log = DecisionLog(args.log)
     cfg = AgentConfig(start_at=args.start_at, max_steps=args.max_steps, margin=args.margin)

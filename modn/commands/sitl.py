@@ -13,10 +13,9 @@ import sys
 import threading
 
 from modn.scenario_args import add_scenario_args, scenario_from_args
+from wire.address import COMPANION_BASE_PORT, GCS_PORT, companion_port
 
 DEFAULT_REPORT = "sitl_report.json"
-GCS_PORT = 14550  # where ground stations listen by default (QGroundControl, MAVProxy)
-COMPANION_BASE_PORT = 14551  # drone k's companion listens on 14551 + k by default
 
 
 def add_arguments(p) -> None:
@@ -122,7 +121,7 @@ def run(args) -> int:
     if args.duration is not None and not args.duration > 0:
         raise ValueError(f"--duration must be > 0, got {args.duration}")
     outs = [parse_endpoint(o) for o in args.out] or (
-        [("127.0.0.1", GCS_PORT)] + [("127.0.0.1", COMPANION_BASE_PORT + k) for k in range(scenario.n_drones)])
+        [("127.0.0.1", GCS_PORT)] + [("127.0.0.1", companion_port(k)) for k in range(scenario.n_drones)])
     faults = parse_faults(args.faults, scenario.n_drones)  # a bad spec fails before anything starts
     _check_writable(args.report)
     key = load_key(args.signing_key) if args.signing_key else None

@@ -35,11 +35,9 @@ def wait(cond, timeout):
 
 
 def test_mavsdk_accepts_the_fleet_and_flies_a_vehicle(tmp_path):
-    import socket
+    from wire.address import free_udp_port
 
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_udp_port()
     python = os.environ.get("MODN_PYTHON", sys.executable)
     report = tmp_path / "truth.json"
     fleet = subprocess.Popen([python, "-m", "modn", "sitl", "--scenario", "paper-fixed", "--speed", "4",
