@@ -14,7 +14,7 @@ pymavlink still does the decoding and the CRC (``MAVLink.decode``, with CRC_EXTR
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -26,10 +26,9 @@ HEADER_LEN_V2, HEADER_LEN_V1, CRC_LEN = 10, 6, 2
 MAX_DATAGRAM = 1400
 
 
-@dataclass(frozen=True)
-class Frame:
-    msg: object  # the decoded pymavlink message
-    raw: bytes   # the frame's bytes as received (signature included)
+class Frame(NamedTuple):  # a tuple: one is made per frame on the hot path
+    msg: object      # the decoded pymavlink message
+    raw: bytearray   # the frame's bytes as received (signature included)
 
 
 class FrameReader:
@@ -53,14 +52,15 @@ class FrameReader:
         self.stats["datagrams"] += 1
         out: list[Frame] = []
         i, n = 0, len(data)
+        view = memoryview(data)
         while i < n:
             flen = self._frame_length(data, i)
             if flen is None:
                 i += 1  # resynchronise on the next byte
                 continue
-            raw = bytes(data[i:i + flen])
+            raw = bytearray(view[i:i + flen])  # one copy; pymavlink's decode wants a bytearray
             try:
-                msg = self._decoder.decode(bytearray(raw))  # checks length and CRC
+                msg = self._decoder.decode(raw)  # checks length and CRC (decode does not modify raw)
             except Exception:  # MAVError, struct errors: anything a hostile frame provokes
                 self.stats["bad_crc"] += 1
                 i += 1

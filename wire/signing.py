@@ -96,7 +96,7 @@ class SignatureChecker:
         return f"SignatureChecker(streams={len(self.streams)})"
 
     def verdict(self, frame: bytes, own_timestamp: int) -> Verdict:
-        v = self._verdict(bytes(frame), own_timestamp)
+        v = self._verdict(frame, own_timestamp)
         self.counts[v.value] += 1
         return v
 
@@ -104,10 +104,10 @@ class SignatureChecker:
         """True if ``frame`` (one whole MAVLink packet) is signed with the key and fresh."""
         return self.verdict(frame, own_timestamp) is Verdict.GOOD
 
-    def _verdict(self, raw: bytes, own_timestamp: int) -> Verdict:
+    def _verdict(self, raw: bytes | bytearray, own_timestamp: int) -> Verdict:
         if len(raw) < 12 + SIGNATURE_LEN or raw[0] != mavlink.PROTOCOL_MARKER_V2 or not raw[2] & SIGNED_FLAG:
             return Verdict.UNSIGNED
-        if hashlib.sha256(self.key + raw[:-6]).digest()[:6] != raw[-6:]:
+        if hashlib.sha256(self.key + bytes(raw[:-6])).digest()[:6] != bytes(raw[-6:]):
             return Verdict.BAD_SIGNATURE
         link_id = raw[-SIGNATURE_LEN]
         stamp = int.from_bytes(raw[-12:-6], "little")
