@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from mission.errors import InputError
 from wire.address import Kind, free_udp_port, parse_address  # noqa: F401  (free_udp_port: onboard/fly.py)
 from wire.framing import FrameReader
 from wire.ids import COMPANION_COMPONENT, MAX_VEHICLES, POSITION_ONLY_MASK, VEHICLE_COMPONENT, sysid_of
@@ -67,7 +68,7 @@ class Link:
     def __init__(self, drone: int, n_vehicles: int, url: str, signing_key: bytes | None = None,
                  clock: SimClock | None = None, link_id: int | None = None):
         if not 0 <= drone < n_vehicles <= MAX_VEHICLES:
-            raise ValueError(f"drone {drone} is not one of the {n_vehicles} vehicles")
+            raise InputError(f"drone {drone} is not one of the {n_vehicles} vehicles")
         self.drone, self.sysid, self.n_vehicles = drone, sysid_of(drone), n_vehicles
         self.clock = clock or SimClock()
         host, port = parse_url(url)

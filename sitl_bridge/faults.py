@@ -25,6 +25,7 @@ from __future__ import annotations
 import random
 from dataclasses import dataclass, field, replace
 
+from mission.errors import InputError
 from wire.ids import LinkDirection
 
 KEYS = {"drop", "delay", "dup", "reorder", "reorder_s", "blackout", "dir", "mute", "drain"}
@@ -51,9 +52,9 @@ def _number(key: str, text: str, low: float, high: float | None = None) -> float
     try:
         v = float(text)
     except ValueError:
-        raise ValueError(f"fault {key}={text!r}: not a number") from None
+        raise InputError(f"fault {key}={text!r}: not a number") from None
     if not (v >= low and (high is None or v <= high)):
-        raise ValueError(f"fault {key}={text!r}: must be in [{low}, {high if high is not None else 'inf'}]")
+        raise InputError(f"fault {key}={text!r}: must be in [{low}, {high if high is not None else 'inf'}]")
     return v
 
 
@@ -62,10 +63,10 @@ def _windows(text: str) -> tuple[tuple[float, float], ...]:
     for part in text.split("/"):
         a, sep, b = part.partition("-")
         if not sep:
-            raise ValueError(f"fault blackout={text!r}: each window must look like START-END")
+            raise InputError(f"fault blackout={text!r}: each window must look like START-END")
         lo, hi = _number("blackout", a, 0), _number("blackout", b, 0)
         if hi <= lo:
-            raise ValueError(f"fault blackout={text!r}: a window must end after it starts")
+            raise InputError(f"fault blackout={text!r}: a window must end after it starts")
         out.append((lo, hi))
     return tuple(out)
 
@@ -79,9 +80,9 @@ def _who(text: str, n_vehicles: int) -> set[int]:
         try:
             lo, hi = int(a), int(b) if sep else int(a)
         except ValueError:
-            raise ValueError(f"faults: {text!r} is not a system id, a range A-B or 'all'") from None
+            raise InputError(f"faults: {text!r} is not a system id, a range A-B or 'all'") from None
         if not 1 <= lo <= hi <= n_vehicles:
-            raise ValueError(f"faults: system ids {text!r} outside 1..{n_vehicles}")
+            raise InputError(f"faults: system ids {text!r} outside 1..{n_vehicles}")
         ids.update(range(lo, hi + 1))
     return ids
 
@@ -99,7 +100,7 @@ def parse_faults(spec: str | None, n_vehicles: int) -> dict[int, LinkFaultSpec]:
             key, eq, val = kv.partition("=")
             key = key.strip()
             if not eq or key not in KEYS:
-                raise ValueError(f"faults: {kv!r} is not KEY=VALUE with KEY one of {', '.join(sorted(KEYS))}")
+                raise InputError(f"faults: {kv!r} is not KEY=VALUE with KEY one of {', '.join(sorted(KEYS))}")
             if key in ("drop", "dup", "reorder"):
                 changes[key] = _number(key, val, 0, 100)
             elif key in ("delay", "reorder_s", "mute"):
@@ -107,12 +108,12 @@ def parse_faults(spec: str | None, n_vehicles: int) -> dict[int, LinkFaultSpec]:
             elif key == "drain":
                 changes[key] = _number(key, val, 0)
                 if changes[key] <= 0:
-                    raise ValueError(f"fault drain={val!r}: must be > 0")
+                    raise InputError(f"fault drain={val!r}: must be > 0")
             elif key == "blackout":
                 changes[key] = _windows(val)
             elif key == "dir":
                 if val not in (LinkDirection.UP, LinkDirection.DOWN, "both"):
-                    raise ValueError(f"fault dir={val!r}: must be up, down or both")
+                    raise InputError(f"fault dir={val!r}: must be up, down or both")
                 changes[key] = val
         for i in ids:
             out[i] = replace(out[i], **changes)

@@ -26,6 +26,7 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink
 
 from mission import Missions, Scenario, sample_missions
+from mission.errors import InputError
 from wire.framing import MAX_DATAGRAM, FrameReader, pack_datagrams
 from wire.ids import COMPANION_COMPONENT, VEHICLE_COMPONENT
 from wire.signing import load_key, sign_outgoing
@@ -46,7 +47,7 @@ def _resolve(host: str) -> str:
     try:
         return socket.gethostbyname(str(host))
     except OSError:
-        raise ValueError(f"--out host {host!r} cannot be resolved to an IPv4 address") from None
+        raise InputError(f"--out host {host!r} cannot be resolved to an IPv4 address") from None
 
 
 class _Collector:
@@ -95,7 +96,7 @@ class Fleet:
         self.world = World(scenario, self.missions)
         self.speed = float(speed)
         if not self.speed > 0:
-            raise ValueError(f"speed must be > 0 (got {speed!r})")
+            raise InputError(f"speed must be > 0 (got {speed!r})")
         self.outs = [(_resolve(h), int(p)) for h, p in (outs or [])]
         self.bind = bind
         self.key = load_key(signing_key) if signing_key is not None else None
@@ -140,7 +141,7 @@ class Fleet:
             sock.bind(self.bind)
         except OSError as exc:
             sock.close()
-            raise ValueError(f"cannot bind the fleet's UDP socket to {self.bind[0]}:{self.bind[1]}: {exc.strerror}") from None
+            raise InputError(f"cannot bind the fleet's UDP socket to {self.bind[0]}:{self.bind[1]}: {exc.strerror}") from None
         sock.setblocking(False)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)

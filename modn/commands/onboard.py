@@ -31,6 +31,7 @@ def add_arguments(p) -> None:
 def run(args) -> int:
     import signal
 
+    from mission.errors import InputError
     from onboard.link import Link
     from wire.address import companion_port
     from wire.signing import load_key
@@ -42,7 +43,7 @@ def run(args) -> int:
     runtime = load_bundle(args.bundle, drone=args.drone)
     key = load_key(args.signing_key) if args.signing_key else None
     if args.max_steps is not None and args.max_steps < 1:
-        raise ValueError(f"--max-steps must be >= 1, got {args.max_steps}")
+        raise InputError(f"--max-steps must be >= 1, got {args.max_steps}")
     connect = args.connect or f"udpin:127.0.0.1:{companion_port(args.drone)}"
     link = Link(args.drone, runtime.scenario.n_drones, connect, signing_key=key, clock=SimClock(args.speed))
     log = DecisionLog(args.log)

@@ -12,6 +12,7 @@ import signal
 import sys
 import threading
 
+from mission.errors import InputError
 from modn.scenario_args import add_scenario_args, scenario_from_args
 from wire.address import COMPANION_BASE_PORT, GCS_PORT, companion_port
 
@@ -70,13 +71,13 @@ def parse_rates(items: list[str]) -> dict[int, float]:
         name, eq, hz = item.partition("=")
         mid = getattr(mavlink, f"MAVLINK_MSG_ID_{name.strip().upper()}", None)
         if not eq or mid not in DEFAULT_RATES_HZ:
-            raise ValueError(f"--rate {item!r}: expected MESSAGE=HZ with MESSAGE one of {', '.join(streamed)}")
+            raise InputError(f"--rate {item!r}: expected MESSAGE=HZ with MESSAGE one of {', '.join(streamed)}")
         try:
             value = float(hz)
         except ValueError:
-            raise ValueError(f"--rate {item!r}: {hz!r} is not a number") from None
+            raise InputError(f"--rate {item!r}: {hz!r} is not a number") from None
         if not 0 <= value <= 1000:
-            raise ValueError(f"--rate {item!r}: the rate must be in [0, 1000] Hz")
+            raise InputError(f"--rate {item!r}: the rate must be in [0, 1000] Hz")
         rates[mid] = value
     return rates
 
@@ -92,7 +93,7 @@ def _check_writable(path: str) -> None:
         with tempfile.NamedTemporaryFile(dir=folder, prefix=".sitl-check-"):
             pass
     except OSError as exc:
-        raise ValueError(f"--report {path}: cannot write in {folder} ({exc.strerror})") from None
+        raise InputError(f"--report {path}: cannot write in {folder} ({exc.strerror})") from None
 
 
 def _bind(text: str) -> tuple[str, int]:
@@ -117,9 +118,9 @@ def run(args) -> int:
     else:
         scenario, missions = scenario_from_args(args), None
     if not (args.speed > 0 and args.speed <= 1000):
-        raise ValueError(f"--speed must be in (0, 1000], got {args.speed}")
+        raise InputError(f"--speed must be in (0, 1000], got {args.speed}")
     if args.duration is not None and not args.duration > 0:
-        raise ValueError(f"--duration must be > 0, got {args.duration}")
+        raise InputError(f"--duration must be > 0, got {args.duration}")
     outs = [parse_endpoint(o) for o in args.out] or (
         [("127.0.0.1", GCS_PORT)] + [("127.0.0.1", companion_port(k)) for k in range(scenario.n_drones)])
     faults = parse_faults(args.faults, scenario.n_drones)  # a bad spec fails before anything starts
