@@ -4,9 +4,11 @@
 reads a fault-injection spec; ``ScriptedPilot`` (in ``sitl_bridge.pilot``) is a plain
 pymavlink companion used by the tests and the benchmark.
 """
-from .fleet import Fleet, load_key
+from wire.ids import CopterMode
+from wire.signing import load_key
+
+from .fleet import Fleet
 from .faults import parse_faults, LinkFaultSpec
 from .vehicle import VehicleConfig
-from .ardupilot import CopterMode
 
 __all__ = ["Fleet", "load_key", "parse_faults", "LinkFaultSpec", "VehicleConfig", "CopterMode"]
