@@ -24,6 +24,9 @@ MAGIC_V2, MAGIC_V1 = mavlink.PROTOCOL_MARKER_V2, mavlink.PROTOCOL_MARKER_V1
 HEADER_LEN_V2, HEADER_LEN_V1, CRC_LEN = 10, 6, 2
 #: what ArduPilot's UDP ports put in one datagram at most (several whole frames)
 MAX_DATAGRAM = 1400
+#: every counter name FrameReader uses for a dropped byte or frame (the reports sum them)
+DROP_REASONS = ("garbage_bytes", "truncated", "bad_crc", "mavlink1", "unknown_msgid",
+                "unsigned", "bad_signature", "replayed", "stale")
 
 
 class Frame(NamedTuple):  # a tuple: one is made per frame on the hot path

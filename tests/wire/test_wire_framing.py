@@ -7,7 +7,7 @@ from hypothesis import given, settings, strategies as st
 from pymavlink.dialects.v10 import common as M1
 from pymavlink.dialects.v20 import common as M
 
-from wire.framing import MAX_DATAGRAM, FrameReader, pack_datagrams
+from wire.framing import DROP_REASONS, MAX_DATAGRAM, FrameReader, pack_datagrams
 from wire.signing import NEW_STREAM_WINDOW, signing_timestamp
 
 KEY = hashlib.sha256(b"wire tests").digest()
@@ -89,6 +89,7 @@ def test_signed_reader_drops_unsigned_wrong_key_replayed_and_stale_frames_with_r
     s = reader.stats
     assert (s["unsigned"], s["bad_signature"], s["replayed"], s["stale"], s["frames"]) == (1, 1, 1, 1, 1)
     assert reader.checker.counts["good"] == 1
+    assert set(s) - {"datagrams", "frames"} <= set(DROP_REASONS)
 
 
 def test_a_forged_frame_with_a_huge_timestamp_does_not_lock_the_sender_out():
