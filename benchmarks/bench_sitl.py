@@ -24,7 +24,7 @@ from mission import presets, sample_missions
 from sitl_bridge import Fleet
 from ground.pilot import ScriptedPilot
 from ground.planner_flight import fly_and_judge, fly_with_sitl_process, make_plan
-from sitl_bridge.testing import free_port
+from ground.testing import free_port
 
 RECEIVER = """
 import socket, sys, time

@@ -165,7 +165,7 @@ def fly_with_sitl_process(s: Scenario, missions: Missions, plan: Plan, speed: fl
     import tempfile
     from pathlib import Path
 
-    from sitl_bridge.testing import free_port
+    from wire.address import free_udp_port as free_port
 
     with tempfile.TemporaryDirectory() as tmp, Children() as children:
         mission, report = Path(tmp) / "mission.json", Path(tmp) / "truth.json"

@@ -34,17 +34,8 @@ NO_BASE_STATION = {"mission", "wire", "onboard"}
 # Violations that today's code still has, each removed by a branch of the same restructuring
 # step; the lead empties these after the merge (a listed violation that is gone fails too, so
 # the lists cannot go stale).
-KNOWN_ARROWS = {
-    # onboard/fly.py is the ground harness; it moves to ground/ (branch arch-ground)
-    ("onboard.fly", "sitl_bridge.faults"),
-    ("onboard.fly", "sitl_bridge.fleet"),
-}
-KNOWN_CYCLES = {
-    # mission: scenario -> safety -> env -> (encoder, missions, rewards) -> scenario, through
-    # function-level imports; mission becomes a leaf without cycles (branch arch-mission)
-    frozenset({"mission.scenario", "mission.safety", "mission.env", "mission.encoder", "mission.missions",
-               "mission.rewards"}),
-}
+KNOWN_ARROWS: set = set()
+KNOWN_CYCLES: set = set()
 
 
 # ---------------------------------------------------------------------------- reading imports

@@ -12,7 +12,7 @@ from mission import presets
 from sitl_bridge import Fleet
 from sitl_bridge.ardupilot import CopterMode
 from ground.pilot import ScriptedPilot
-from sitl_bridge.testing import RawListener, fleet_and_pilot, free_port
+from ground.testing import RawListener, fleet_and_pilot, free_port
 
 # real-time MAVLink over loopback on a shared 2-core machine: a starved thread can miss a
 # timing bound now and then; a failure that repeats three times is a real one

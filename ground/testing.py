@@ -1,4 +1,4 @@
-"""Helpers for tests and benchmarks of the fleet: free ports, a fleet with a scripted pilot, a raw UDP listener."""
+"""Helpers for tests and benchmarks of the fleet (ground side: it drives sitl_bridge with a ground pilot): free ports, a fleet with a scripted pilot, a raw UDP listener."""
 from __future__ import annotations
 
 import contextlib
@@ -7,14 +7,10 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from .fleet import Fleet
-from ground.pilot import ScriptedPilot
+from wire.address import free_udp_port as free_port  # the name tests and benchmarks use
 
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from sitl_bridge.fleet import Fleet
+from .pilot import ScriptedPilot
 
 
 @contextlib.contextmanager

@@ -16,7 +16,7 @@ from mission import presets  # noqa: E402
 from mission.geo import cell_to_ned, home_latlon  # noqa: E402
 from sitl_bridge import Fleet, VehicleConfig  # noqa: E402
 from sitl_bridge.ardupilot import CopterMode  # noqa: E402
-from sitl_bridge.testing import fleet_and_pilot, free_port  # noqa: E402
+from ground.testing import fleet_and_pilot, free_port  # noqa: E402
 
 # real-time MAVLink over loopback on a shared 2-core machine: a starved thread can miss a
 # timing bound now and then; a failure that repeats three times is a real one
