@@ -23,7 +23,7 @@ import numpy as np
 
 from mission import MissionEnv, Missions, Scenario, sample_missions
 from mission.errors import InputError
-from onboard.link import free_udp_port
+from wire.address import free_udp_port
 from onboard.runtime import load_bundle
 from onboard.shield import default_margin, shield_actions
 

@@ -1,7 +1,7 @@
 """A plain pymavlink companion for the fleet: what the tests and the benchmark fly with.
 
 One ``udpin`` socket on loopback hears every vehicle (docs/mavlink.md); the pilot
-speaks as each drone's companion (system id k, component 191) with its own MAVLink
+speaks as each drone's companion (system id k, ``wire.ids.COMPANION_COMPONENT``) with its own MAVLink
 encoder per drone, answers nothing and keeps only the latest message of each type per
 vehicle. It is deliberately simple: the real companion is ``onboard/``.
 """
@@ -18,8 +18,9 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from mission import Scenario  # noqa: E402
 from mission.geo import cell_to_ned  # noqa: E402
 
-from sitl_bridge.ardupilot import CopterMode  # noqa: E402
-from sitl_bridge.fleet import signing_now  # noqa: E402
+from wire.ids import COMPANION_COMPONENT, GCS_COMPONENT, GCS_SYSTEM, POSITION_ONLY_MASK, VEHICLE_COMPONENT  # noqa: E402
+from wire.ids import CopterMode  # noqa: E402
+from wire.signing import sign_outgoing as sign_outgoing_frames  # noqa: E402  (the parameter is sign_outgoing)
 
 M = mavlink
 
@@ -33,10 +34,10 @@ class _Sink:
 
 
 class ScriptedPilot:
-    def __init__(self, port: int, n_vehicles: int, key: bytes | None = None, compid: int = 191,
+    def __init__(self, port: int, n_vehicles: int, key: bytes | None = None, compid: int = COMPANION_COMPONENT,
                  sign_outgoing: bool | None = None, speed: float = 1.0) -> None:
-        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255,
-                                               source_component=190, dialect="common")
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=GCS_SYSTEM,
+                                               source_component=GCS_COMPONENT, dialect="common")
         self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)  # ride out pauses of a busy host
         self.n = n_vehicles
         self.latest: dict[int, dict[str, object]] = {k: {} for k in range(1, n_vehicles + 1)}
@@ -56,9 +57,7 @@ class ScriptedPilot:
         for k in range(1, n_vehicles + 1):
             mav = mavlink.MAVLink(sink, srcSystem=k, srcComponent=compid)
             if key is not None and (sign_outgoing is None or sign_outgoing):
-                mav.signing.secret_key = key
-                mav.signing.sign_outgoing = True
-                mav.signing.timestamp = signing_now()
+                sign_outgoing_frames(mav, key, link_id=0)
             self.mavs[k] = mav
         if key is not None:  # verify what the vehicles send
             self.conn.setup_signing(key, sign_outgoing=False, allow_unsigned_callback=lambda m, i: False)
@@ -136,7 +135,7 @@ class ScriptedPilot:
         p = list(params) + [0.0] * (7 - len(params))
         for attempt in range(retries):
             start = len(self.acks)
-            self.mavs[sysid].command_long_send(sysid, 1, cmd, attempt, *p)
+            self.mavs[sysid].command_long_send(sysid, VEHICLE_COMPONENT, cmd, attempt, *p)
             ok = self.wait(lambda: any(a.get_srcSystem() == sysid and a.command == cmd for a in self.acks[start:]),
                            timeout)
             if ok:
@@ -154,7 +153,7 @@ class ScriptedPilot:
 
     def goto_ned(self, sysid: int, north: float, east: float, alt: float) -> None:
         self.mavs[sysid].set_position_target_local_ned_send(
-            0, sysid, 1, M.MAV_FRAME_LOCAL_NED, 0x0DF8, north, east, -alt, 0, 0, 0, 0, 0, 0, 0, 0)
+            0, sysid, VEHICLE_COMPONENT, M.MAV_FRAME_LOCAL_NED, POSITION_ONLY_MASK, north, east, -alt, 0, 0, 0, 0, 0, 0, 0, 0)
 
     def goto_cell(self, sysid: int, s: Scenario, x: int, y: int) -> None:
         n, e = cell_to_ned(s, x, y)
@@ -164,7 +163,7 @@ class ScriptedPilot:
         cmd = M.MAV_CMD_IMAGE_START_CAPTURE if on else M.MAV_CMD_IMAGE_STOP_CAPTURE
         if wait_ack:
             return self.command(sysid, cmd)
-        self.mavs[sysid].command_long_send(sysid, 1, cmd, 0, 0, 0, 0, 0, 0, 0, 0)
+        self.mavs[sysid].command_long_send(sysid, VEHICLE_COMPONENT, cmd, 0, 0, 0, 0, 0, 0, 0, 0)
         return None
 
     # ------------------------------------------------------------------ common sequences

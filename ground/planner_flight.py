@@ -165,12 +165,12 @@ def fly_with_sitl_process(s: Scenario, missions: Missions, plan: Plan, speed: fl
     import tempfile
     from pathlib import Path
 
-    from wire.address import free_udp_port as free_port
+    from wire.address import free_udp_port
 
     with tempfile.TemporaryDirectory() as tmp, Children() as children:
         mission, report = Path(tmp) / "mission.json", Path(tmp) / "truth.json"
         mission.write_text(missions.to_json(s))
-        port = free_port()
+        port = free_udp_port()
         pilot = ScriptedPilot(port, s.n_drones, speed=speed)
         try:
             proc = children.spawn(modn_command("sitl", "--mission", str(mission), "--speed", repr(speed),

@@ -17,12 +17,11 @@ import tempfile
 from pathlib import Path
 
 from mission import Scenario
+from wire.framing import DROP_REASONS
 
 REPORT_VERSION = 1
 #: |fleet steps - simulation steps| that still counts as "the same mission" (link and timing noise)
 STEP_TOLERANCE = 3
-#: link counters of the onboard summary that count as bad frames
-BAD_FRAME_KINDS = ("bad_crc", "garbage_bytes", "truncated", "mavlink1", "unsigned", "bad_signature", "replayed")
 
 
 def mission_steps(truth: dict, t0: float, step_seconds: float) -> float | None:
@@ -81,7 +80,7 @@ def mission_report(s: Scenario, truth: dict, summaries: list, sim: dict, start_a
             "steps_decided": sm.get("steps_decided"), "done_step": sm.get("done_step"),
             "battery_units": sm.get("battery_units"), "vetoes": c.get("vetoes", 0), "holds": c.get("holds", 0),
             "failsafes": c.get("failsafes", 0), "exceptions": c.get("exceptions", 0),
-            "bad_frames": sum(sm.get("link", {}).get(x, 0) for x in BAD_FRAME_KINDS),
+            "bad_frames": sum(sm.get("link", {}).get(x, 0) for x in DROP_REASONS)  # every reason the link drops a frame for,
         })
     completed = bool(truth["all_tasks_done"])
     home = sum(bool(d["at_home"]) for d in drones)

@@ -1,4 +1,5 @@
-"""Helpers for tests and benchmarks of the fleet (ground side: it drives sitl_bridge with a ground pilot): free ports, a fleet with a scripted pilot, a raw UDP listener."""
+"""Helpers for tests and benchmarks of the fleet (ground side: it drives sitl_bridge with a
+ground pilot): a fleet with a scripted pilot, a raw UDP listener."""
 from __future__ import annotations
 
 import contextlib
@@ -7,7 +8,7 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from wire.address import free_udp_port as free_port  # the name tests and benchmarks use
+from wire.address import free_udp_port
 
 from sitl_bridge.fleet import Fleet
 from .pilot import ScriptedPilot
@@ -15,7 +16,7 @@ from .pilot import ScriptedPilot
 
 @contextlib.contextmanager
 def fleet_and_pilot(scenario, speed=10.0, key=None, pilot_key="same", **fleet_kw):
-    port = free_port()
+    port = free_udp_port()
     pilot = ScriptedPilot(port, scenario.n_drones, key=key if pilot_key == "same" else pilot_key, speed=speed)
     fleet = Fleet(scenario, speed=speed, outs=[("127.0.0.1", port)], signing_key=key, **fleet_kw).start()
     try:

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mission.errors import InputError
-from wire.address import Kind, free_udp_port, parse_address  # noqa: F401  (free_udp_port: onboard/fly.py)
+from wire.address import Kind, parse_address
 from wire.framing import FrameReader
 from wire.ids import COMPANION_COMPONENT, MAX_VEHICLES, POSITION_ONLY_MASK, VEHICLE_COMPONENT, sysid_of
 from wire.signing import load_key, sign_outgoing

@@ -36,11 +36,12 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from mission import Action
 from mission.encoder import encode
+from wire.ids import CommandState, CopterMode
 
 from .link import Link
 from .log import DecisionLog
 from .shield import Shield, Verdict
-from .vehicle import CopterMode, Pending, Vehicle
+from .vehicle import Pending, Vehicle
 from .world import BundleMismatch, WorldModel, WorldState
 
 
@@ -200,20 +201,20 @@ class Agent:
                         "arm": self.vehicle.arm, "takeoff": self.vehicle.takeoff}[self._queue[0]]
                 self._pending = make()
             status = self._pending.tick(now)
-            if status == "acked":
+            if status is CommandState.ACKED:
                 self._queue.pop(0)
                 self._pending = None
-            elif status in ("rejected", "gave_up") and self._queue[0] == "streams":
+            elif status in (CommandState.REJECTED, CommandState.GAVE_UP) and self._queue[0] == "streams":
                 self._queue.pop(0)  # not fatal: the contract's 1 Hz heartbeat still works
                 self._pending = None
                 self.log.write({"t": round(now, 3), "note": f"heartbeat rate request {status}"})
-            elif status in ("rejected", "gave_up"):
+            elif status in (CommandState.REJECTED, CommandState.GAVE_UP):
                 own = self.link.own
                 climbing = own.landed_state in (mavlink2.MAV_LANDED_STATE_TAKEOFF, mavlink2.MAV_LANDED_STATE_IN_AIR)
                 if self._queue[0] == "takeoff" and own.armed and (climbing or -own.down > 0.2):
                     self._queue.pop(0)  # the refusal answered a re-sent copy: the first one is flying us up
                     self._pending = None
-                elif self._queue[0] == "takeoff" and status == "rejected" and now - self._pending.first_at < 3.0:
+                elif self._queue[0] == "takeoff" and status is CommandState.REJECTED and now - self._pending.first_at < 3.0:
                     pass  # telemetry may not show the climb yet: give it a moment before giving up
                 else:
                     self._abort_or_return(f"{self._queue[0]} {status} (result {self._pending.result})", now)
@@ -331,7 +332,7 @@ class Agent:
     def _tick_failsafe(self, now: float) -> None:
         if self.link.own.custom_mode in (CopterMode.RTL, CopterMode.LAND):
             return self._enter_return(f"{self.reason}; vehicle already returning", now)
-        if self._pending is not None and self._pending.tick(now) != "waiting":
+        if self._pending is not None and self._pending.tick(now) is not CommandState.WAITING:
             self._pending = None
         self.vehicle.set_capture(False, now)
         if now - self._phase_since >= self.hold_s:
@@ -356,7 +357,7 @@ class Agent:
         if own.custom_mode in (CopterMode.RTL, CopterMode.LAND) and own.age(now, "heartbeat") < 2.0:
             self._pending = None  # the vehicle is on its way: nothing more to send
             return
-        if self._pending is None or self._pending.tick(now) in ("gave_up", "rejected"):
+        if self._pending is None or self._pending.tick(now) in (CommandState.GAVE_UP, CommandState.REJECTED):
             self._pending = self.vehicle.return_to_launch()  # keep asking (a blackout may be on)
             self._pending.tick(now)
 

@@ -1,4 +1,4 @@
-"""The safety shield (SPEC §4): a move across the grid edge is clipped to what the grid
+"""The safety shield (docs/onboard.md, "Decisions (and why)"): a move across the grid edge is clipped to what the grid
 world flies (``mission.safety.clip_to_grid``: the vehicle never leaves the grid, and does
 what the policy learned that action does); any action that would leave less energy than
 the return reserve plus a margin is vetoed, and a vetoed drone takes the first move of its

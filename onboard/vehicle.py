@@ -12,7 +12,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from mission import DISPLACEMENT, Action, Scenario
 from mission.geo import cell_to_ned
-from wire.ids import CommandState, CopterMode  # noqa: F401  (CopterMode: onboard/loop.py imports it from here)
+from wire.ids import CommandState, CopterMode
 
 from .link import Link
 

@@ -1,8 +1,8 @@
 """The world model: the global grid state the policy needs, rebuilt from telemetry.
 
 Every companion hears every vehicle (docs/mavlink.md), so each one can rebuild the full
-state S_t of SPEC §6 the simulator gives: each drone's position -> its grid cell
-(``mission.geo.ned_to_cell``), each battery -> policy units (B - energy used in joules /
+state the simulator gives (docs/mission.md, "The encoder and its symmetries"): each
+drone's position -> its grid cell (``mission.geo.ned_to_cell``), each battery -> policy units (B - energy used in joules /
 ``scenario.joules_per_unit``), the shared task progress from the task board, and the
 last actions. No message carries another drone's last action, so it is inferred from what
 the telemetry shows between two decisions: the cell change gives the move; staying on a

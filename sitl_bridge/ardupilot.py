@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from wire.ids import CopterMode  # the mode numbers are the contract's (docs/mavlink.md)
+from wire.ids import CopterMode  # the mode numbers are the contract's (docs/mavlink.md); import it from wire
 
 
 #: modes that simply hold position in the air (no pilot sticks in a simulation)

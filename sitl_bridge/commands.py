@@ -12,9 +12,9 @@ import math
 from pymavlink.dialects.v20 import common as mavlink
 
 from mission.geo import latlon_to_ned
-from wire.ids import COMPANION_COMPONENT, POSITION_IGNORED_BITS, VEHICLE_COMPONENT
+from wire.ids import COMPANION_COMPONENT, POSITION_IGNORED_BITS, VEHICLE_COMPONENT, CopterMode
 
-from .ardupilot import FORCE_DISARM, HOME_ALT_AMSL_M, CopterMode
+from .ardupilot import FORCE_DISARM, HOME_ALT_AMSL_M
 from .telemetry import Telemetry
 from .vehicle import Vehicle
 

@@ -33,9 +33,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from mission import Missions, Scenario, sample_missions
 from mission.errors import InputError
 from wire.framing import MAX_DATAGRAM, FrameReader, pack_datagrams
-from wire.ids import COMPANION_COMPONENT, VEHICLE_COMPONENT
-from wire.signing import load_key, sign_outgoing
-from wire.signing import signing_timestamp as signing_now  # the name sitl_bridge/pilot.py imports
+from wire.ids import COMPANION_COMPONENT, VEHICLE_COMPONENT, LinkDirection
+from wire.signing import Verdict, load_key, sign_outgoing, signing_timestamp
 
 from .clock import SimClock
 from .commands import CommandHandler
@@ -226,11 +225,12 @@ class Fleet:
 
     def _report_locked(self) -> dict:
         now = self._t
-        links = {str(m.v.sysid): {"up": m.link.up.to_dict(), "down": m.link.down.to_dict()} for m in self.members}
+        links = {str(m.v.sysid): {LinkDirection.UP.value: m.link.up.to_dict(),
+                                  LinkDirection.DOWN.value: m.link.down.to_dict()} for m in self.members}
         signing = None
         if self.key is not None:
             signing = {str(m.v.sysid): {k: m.checker.counts.get(k, 0)
-                                        for k in ("good", "unsigned", "bad_signature", "replayed", "stale")}
+                                        for k in (verdict.value for verdict in Verdict)}
                        for m in self.members}
         return ground_truth(self.world, self.vehicles, now, self.clock.wall_elapsed() if self.clock else 0.0,
                             self.speed, self.first_takeoff, links, signing, self.seed)
@@ -306,7 +306,7 @@ class Fleet:
         self._advance(now)
         self._deliver_due(now)
         if self.key is not None:
-            ts = signing_now()
+            ts = signing_timestamp()
             for m in self.members:
                 m.mav.signing.timestamp = max(m.mav.signing.timestamp, ts)
         batch: list[bytes] = []
@@ -320,11 +320,11 @@ class Fleet:
     def _send(self, i: int, packets: list[bytes], now: float, batch: list[bytes]) -> None:
         link = self.members[i].link
         for p in packets:
-            for t in link.schedule(now, "down"):
+            for t in link.schedule(now, LinkDirection.DOWN):
                 if t <= now:
                     batch.append(p)
                 else:
-                    heapq.heappush(self._queue, (t, next(self._seq), "down", i, p))
+                    heapq.heappush(self._queue, (t, next(self._seq), LinkDirection.DOWN, i, p))
 
     def _flush(self, batch: list[bytes]) -> None:
         if not batch:
@@ -341,7 +341,7 @@ class Fleet:
         batch: list[bytes] = []
         while self._queue and self._queue[0][0] <= now:
             _, _, kind, i, data = heapq.heappop(self._queue)
-            if kind == "down":
+            if kind is LinkDirection.DOWN:
                 batch.append(data)
             else:
                 self._handle(i, data, now, batch)
@@ -363,11 +363,11 @@ class Fleet:
             for frame in router.read(data):
                 msg, raw = frame.msg, frame.raw
                 for i in self._targets(msg):
-                    for t in self.members[i].link.schedule(now, "up"):
+                    for t in self.members[i].link.schedule(now, LinkDirection.UP):
                         if t <= now:
                             self._handle(i, raw, now, batch)
                         else:
-                            heapq.heappush(self._queue, (t, next(self._seq), "up", i, raw))
+                            heapq.heappush(self._queue, (t, next(self._seq), LinkDirection.UP, i, raw))
         self._flush(batch)
 
     def _targets(self, msg) -> list[int]:

@@ -5,7 +5,8 @@ mission's length in steps, the versioned report file — is ground/'s job (groun
 so the fleet stays below the harnesses (docs/architecture.md)."""
 from __future__ import annotations
 
-from .ardupilot import CopterMode
+from wire.ids import CopterMode
+
 from .vehicle import Vehicle
 from .world import World
 

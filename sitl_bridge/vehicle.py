@@ -18,7 +18,9 @@ from dataclasses import dataclass, field
 from mission import Scenario
 from mission.geo import ned_in_grid, ned_to_cell
 
-from .ardupilot import HOLD_MODES, NO_ARM_MODES, CopterMode
+from wire.ids import CopterMode
+
+from .ardupilot import HOLD_MODES, NO_ARM_MODES
 from .battery import Battery
 from .world import CaptureSession, World
 

@@ -6,7 +6,7 @@ unfinished task's centre completes one unit for each ``step_seconds`` of continu
 capture there. A unit is credited once the session reaches ``(n - tolerance)`` steps,
 so a companion that captures for one time step on a slightly jittery clock still gets
 its unit. Vehicles are credited in system-id order within one tick, so when one unit is
-left and two drones execute it, the first one gets it (SPEC §3).
+left and two drones execute it, the first one gets it (docs/mission.md, "Step semantics").
 """
 from __future__ import annotations
 
