@@ -24,7 +24,7 @@ from mission import presets, sample_missions
 from sitl_bridge import Fleet
 from ground.pilot import ScriptedPilot
 from ground.planner_flight import fly_and_judge, fly_with_sitl_process, make_plan
-from ground.testing import free_port
+from wire.address import free_udp_port
 
 RECEIVER = """
 import socket, sys, time
@@ -41,7 +41,7 @@ print(n, b, flush=True)
 
 
 def cpu_run(scenario, seconds: float, **kw) -> dict:
-    port = free_port()
+    port = free_udp_port()
     rx = subprocess.Popen([sys.executable, "-c", RECEIVER, str(port), str(seconds + 2)], stdout=subprocess.PIPE, text=True)
     try:
         rx.stdout.readline()
@@ -82,7 +82,7 @@ def bench_cpu(seconds: float, runs: int) -> list[str]:
 
 
 def flight_in_process(s, m, plan, speed):
-    port = free_port()
+    port = free_udp_port()
     pilot = ScriptedPilot(port, s.n_drones, speed=speed)
     try:
         with Fleet(s, m, speed=speed, outs=[("127.0.0.1", port)]) as fleet:

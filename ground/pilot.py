@@ -1,9 +1,14 @@
 """A plain pymavlink companion for the fleet: what the tests and the benchmark fly with.
 
 One ``udpin`` socket on loopback hears every vehicle (docs/mavlink.md); the pilot
-speaks as each drone's companion (system id k, ``wire.ids.COMPANION_COMPONENT``) with its own MAVLink
-encoder per drone, answers nothing and keeps only the latest message of each type per
-vehicle. It is deliberately simple: the real companion is ``onboard/``.
+speaks as each drone's companion (system id k, ``wire.ids.COMPANION_COMPONENT``) with its
+own MAVLink encoder per drone, answers nothing and keeps only the latest message of each
+type per vehicle. It is deliberately simple: the real companion is ``onboard/``.
+
+The network and the clock are a *port*: :class:`UdpPort` (a real socket, the real clock)
+or :class:`SimPort` (a memory endpoint of a ``ground.simflight.SimFlight``, whose manual
+clock moves only when the pilot waits), so the same scripted flight runs over loopback in
+real time or deterministically on simulated time (docs/sitl.md, "Simulated time").
 """
 from __future__ import annotations
 
@@ -33,12 +38,75 @@ class _Sink:
         self.pilot.raw_send(bytes(data))
 
 
-class ScriptedPilot:
-    def __init__(self, port: int, n_vehicles: int, key: bytes | None = None, compid: int = COMPANION_COMPONENT,
-                 sign_outgoing: bool | None = None, speed: float = 1.0) -> None:
+class UdpPort:
+    """The real network: pymavlink's ``udpin`` connection on loopback and the real clock."""
+
+    def __init__(self, port: int, key: bytes | None = None) -> None:
         self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=GCS_SYSTEM,
                                                source_component=GCS_COMPONENT, dialect="common")
         self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)  # ride out pauses of a busy host
+        if key is not None:  # verify what the vehicles send
+            self.conn.setup_signing(key, sign_outgoing=False, allow_unsigned_callback=lambda m, i: False)
+
+    @staticmethod
+    def monotonic() -> float:
+        return time.monotonic()
+
+    def receive(self, wait: float) -> list:
+        """Every message waiting, after waiting up to ``wait`` wall seconds for the first."""
+        msgs = []
+        msg = self.conn.recv_match(blocking=wait > 0, timeout=max(0.0, wait))
+        while msg is not None:
+            msgs.append(msg)
+            msg = self.conn.recv_match(blocking=False)
+        return msgs
+
+    def write(self, data: bytes) -> None:
+        self.conn.write(data)  # udpin: to every address heard from (the fleet)
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+class SimPort:
+    """A memory endpoint of a SimFlight (one the fleet sends to): waiting is stepping the
+    flight, so the pilot's clock is the flight's manual clock and nothing depends on the host."""
+
+    def __init__(self, flight, endpoint, key: bytes | None = None) -> None:
+        from .simflight import FLEET_ADDRESS
+
+        self.flight, self.sock, self.fleet_address = flight, endpoint, FLEET_ADDRESS
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True  # a frame that fails the checks is BAD_DATA, as pymavlink's udpin gives
+        if key is not None:  # verify what the vehicles send (as UdpPort's setup_signing does)
+            self.parser.signing.secret_key = key
+            self.parser.signing.allow_unsigned_callback = lambda m, i: False
+
+    def monotonic(self) -> float:
+        return self.flight.clock.monotonic()
+
+    def receive(self, wait: float) -> list:
+        if wait > 0 and not self.sock.pending():
+            self.flight.step()  # one step of the manual clock: the fleet runs, then we read
+        msgs = []
+        while self.sock.pending():
+            data, _ = self.sock.recvfrom()
+            msgs.extend(self.parser.parse_buffer(data) or [])
+        return msgs
+
+    def write(self, data: bytes) -> None:
+        self.sock.sendto(data, self.fleet_address)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class ScriptedPilot:
+    def __init__(self, port: int | None, n_vehicles: int, key: bytes | None = None,
+                 compid: int = COMPANION_COMPONENT, sign_outgoing: bool | None = None, speed: float = 1.0,
+                 net: UdpPort | SimPort | None = None) -> None:
+        """``port``: the loopback UDP port to listen on (a :class:`UdpPort`), unless ``net`` is given."""
+        self.net = net if net is not None else UdpPort(port, key)
         self.n = n_vehicles
         self.latest: dict[int, dict[str, object]] = {k: {} for k in range(1, n_vehicles + 1)}
         self.acks: list = []
@@ -59,27 +127,27 @@ class ScriptedPilot:
             if key is not None and (sign_outgoing is None or sign_outgoing):
                 sign_outgoing_frames(mav, key, link_id=0)
             self.mavs[k] = mav
-        if key is not None:  # verify what the vehicles send
-            self.conn.setup_signing(key, sign_outgoing=False, allow_unsigned_callback=lambda m, i: False)
 
     def close(self) -> None:
-        self.conn.close()
+        self.net.close()
+
+    def monotonic(self) -> float:
+        """The pilot's wall clock (the real one, or a simulated flight's manual clock)."""
+        return self.net.monotonic()
 
     # ------------------------------------------------------------------ receiving
     def raw_send(self, data: bytes) -> None:
         self.sent.append(data)
-        self.conn.write(data)  # udpin: to every address heard from (the fleet)
+        self.net.write(data)
 
     def pump(self, duration: float = 0.0) -> None:
         """Read everything that arrives for ``duration`` wall seconds (at least once)."""
-        end = time.monotonic() + duration
+        end = self.monotonic() + duration
         while True:
-            msg = self.conn.recv_match(blocking=duration > 0, timeout=max(0.0, min(0.05, end - time.monotonic())))
-            while msg is not None:
+            for msg in self.net.receive(max(0.0, min(0.05, end - self.monotonic())) if duration > 0 else 0.0):
                 self._store(msg)
-                msg = self.conn.recv_match(blocking=False)
             self._beat()
-            if time.monotonic() >= end:
+            if self.monotonic() >= end:
                 return
 
     def _store(self, msg) -> None:
@@ -100,18 +168,18 @@ class ScriptedPilot:
             # simulated time = wall * speed + offset; every packet arrives after it was stamped,
             # so the largest offset seen is the least delayed (and never runs backwards)
             self.sim_ms = max(self.sim_ms, msg.time_boot_ms)
-            self._offset = max(self._offset, msg.time_boot_ms / 1000.0 - time.monotonic() * self.speed)
+            self._offset = max(self._offset, msg.time_boot_ms / 1000.0 - self.monotonic() * self.speed)
 
     def _beat(self) -> None:
-        wall = time.monotonic()
+        wall = self.monotonic()
         if self.keepalive and wall >= self._next_beat:
             self._next_beat = wall + 1.0 / self.speed
             for k in self.keepalive:
                 self.heartbeat(k)
 
     def wait(self, cond, timeout: float) -> bool:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
+        end = self.monotonic() + timeout
+        while self.monotonic() < end:
             self.pump(0.02)
             if cond():
                 return True
@@ -124,7 +192,7 @@ class ScriptedPilot:
         """Simulated seconds now, estimated from the timestamps heard and the wall clock."""
         if self._offset == -float("inf"):
             return 0.0
-        return time.monotonic() * self.speed + self._offset
+        return self.monotonic() * self.speed + self._offset
 
     # ------------------------------------------------------------------ sending
     def heartbeat(self, sysid: int) -> None:

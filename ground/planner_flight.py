@@ -12,13 +12,15 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from pymavlink.dialects.v20 import common as M
 
 from mission import Action, Missions, MissionEnv, Scenario, step_energy
 from mission.baselines import planner_policy
 from mission.errors import InputError
-from mission.grid import DISPLACEMENT
+from mission.grid import DISPLACEMENT, MOVES
 
 from sitl_bridge.fleet import Fleet
+from wire.ids import VEHICLE_COMPONENT
 
 from .harness import REPO_ROOT, Children, modn_command
 from .pilot import ScriptedPilot
@@ -100,7 +102,7 @@ def fly_plan(pilot: ScriptedPilot, plan: Plan, s: Scenario, speed: float, timeou
     landed = np.zeros(K, bool)
     base = np.array(s.base_xy)
     max_late = 0.0
-    deadline = time.monotonic() + timeout_s
+    deadline = pilot.monotonic() + timeout_s  # the pilot's wall clock: real, or a simulated flight's
     for i, acts in enumerate(plan.actions):
         due = t0 + i * step
         while pilot.sim_time() < due:  # wait for the step on the simulated clock
@@ -111,25 +113,25 @@ def fly_plan(pilot: ScriptedPilot, plan: Plan, s: Scenario, speed: float, timeou
             if capturing[k] and a != Action.EXECUTE:
                 pilot.capture(sysid, False, wait_ack=False)
                 capturing[k] = False
-            if a < 8:
+            if a in MOVES:
                 x, y = plan.positions[i + 1, k]
                 pilot.goto_cell(sysid, s, int(x), int(y))
             elif a == Action.EXECUTE and not capturing[k]:
                 pilot.capture(sysid, True, wait_ack=False)
                 capturing[k] = True
             elif a == Action.HOVER and np.all(plan.positions[i, k] == base) and not landed[k]:
-                pilot.mavs[sysid].command_long_send(sysid, 1, 21, 0, 0, 0, 0, 0, 0, 0, 0)  # LAND: parked
+                pilot.mavs[sysid].command_long_send(sysid, VEHICLE_COMPONENT, M.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0)  # parked
                 landed[k] = True
-        if time.monotonic() > deadline:
+        if pilot.monotonic() > deadline:
             raise TimeoutError("the flight took too long")
     end = t0 + len(plan.actions) * step
     while pilot.sim_time() < end:  # the last step's moves finish
         pilot.pump(0.005)
     for k in range(K):  # everyone is home now: land the rest, all at once
         if not landed[k]:
-            pilot.mavs[k + 1].command_long_send(k + 1, 1, 21, 0, 0, 0, 0, 0, 0, 0, 0)
+            pilot.mavs[k + 1].command_long_send(k + 1, VEHICLE_COMPONENT, M.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0)
     disarmed = lambda: all(  # noqa: E731
-        pilot.get(k, "HEARTBEAT") is not None and not pilot.get(k, "HEARTBEAT").base_mode & 128 for k in range(1, K + 1))
+        pilot.get(k, "HEARTBEAT") is not None and not pilot.get(k, "HEARTBEAT").base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED for k in range(1, K + 1))
     if not pilot.wait(disarmed, max(5.0, 60.0 / speed + 5)):
         raise TimeoutError("not every vehicle landed")
     return FlightLog(t0, max_late)

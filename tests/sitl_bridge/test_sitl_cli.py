@@ -1,25 +1,27 @@
-"""`modn sitl` as a process: the start line, SIGTERM, the report; and a full mission flown
-step by step over MAVLink that matches the grid world."""
+"""`modn sitl` as a process: the start line, SIGTERM, the report (real-time smoke tests:
+processes and sockets, waiting on conditions with generous deadlines, no timing asserted);
+and a full mission flown step by step over MAVLink that matches the grid world (on
+simulated time, deterministic)."""
 from __future__ import annotations
 
 import json
 import os
 import signal
+import statistics
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 
 from mission import presets, sample_missions
-from ground.planner_flight import fly_with_sitl_process, make_plan
-from ground.testing import RawListener
-
-# real-time MAVLink over loopback on a shared 2-core machine: a starved thread can miss a
-# timing bound now and then; a failure that repeats three times is a real one
-pytestmark = pytest.mark.flaky(reruns=2)
+from ground.planner_flight import fly_and_judge, make_plan
+from ground.testing import RawListener, simulated_fleet_and_pilot
 
 ROOT = Path(__file__).resolve().parents[2]
+#: wall seconds a process may take on a loaded shared host (a hang guard, not a speed bound)
+PATIENCE = 60.0
 
 
 def modn(*args, **kw):
@@ -41,10 +43,14 @@ def test_sitl_command_prints_its_start_line_and_writes_the_report_on_sigterm(tmp
         assert start["event"] == "started" and [v["sysid"] for v in start["vehicles"]] == [1, 2]
         assert start["outs"] == [f"127.0.0.1:{raw.port}"] and start["fleet"].startswith("127.0.0.1:")
         assert [t["cell"] for t in start["tasks"]] == [list(c) for c in sample_missions(s.replace(task_cells=None), 1, 7).task_xy[0].tolist()]
-        raw.listen(0.8)
+        end = time.monotonic() + PATIENCE
+        # both vehicles heard and more than 5 simulated seconds stamped (the report checks it below)
+        while time.monotonic() < end and not ({m.get_srcSystem() for _, m in raw.packets} == {1, 2} and any(
+                getattr(m, "time_boot_ms", 0) > 6000 for _, m in raw.packets)):
+            raw.listen(0.1)
         assert {m.get_srcSystem() for _, m in raw.packets} == {1, 2}
         p.send_signal(signal.SIGTERM)
-        out, err = p.communicate(timeout=10)
+        out, err = p.communicate(timeout=PATIENCE)
     finally:
         if p.poll() is None:
             p.kill()
@@ -89,28 +95,36 @@ def test_sitl_command_stops_by_itself_with_duration_and_a_short_key_is_refused(t
     p = modn("--scenario", "tiny", "--speed", "20", "--duration", "10", "--signing-key", str(key),
              "--out", str(raw.port), "--report", str(report), "--rate", "ATTITUDE=20", "--rate", "ATTITUDE=0",
              "--rate", "global_position_int=10")
-    raw.listen(1.2)
+    end = time.monotonic() + PATIENCE
+    while p.poll() is None and time.monotonic() < end:  # it stops by itself after 10 simulated seconds
+        raw.listen(0.1)
+    raw.listen(0.1)
     raw.close()
-    out, err = p.communicate(timeout=30)
+    out, err = p.communicate(timeout=PATIENCE)
     assert p.returncode == 0, err
-    counts = {t: sum(m.get_type() == t and m.get_srcSystem() == 1 for _, m in raw.packets)
-              for t in ("ATTITUDE", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED")}
-    assert counts["ATTITUDE"] == 0 and counts["GLOBAL_POSITION_INT"] >= 2 * counts["LOCAL_POSITION_NED"] > 0
+
+    def stamps(kind):
+        return [m.time_boot_ms for _, m in raw.packets if m.get_type() == kind and m.get_srcSystem() == 1]
+
+    assert stamps("ATTITUDE") == []  # --rate ATTITUDE=0 (the last --rate for a message wins)
+    # the median gap between stamps (simulated ms) shows each rate, however the host stalled the fleet
+    gap = {kind: statistics.median(b - a for a, b in zip(stamps(kind), stamps(kind)[1:]))
+           for kind in ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED")}
+    assert gap["GLOBAL_POSITION_INT"] == pytest.approx(100, abs=20) and gap["LOCAL_POSITION_NED"] == pytest.approx(250, abs=30)
     assert json.loads(out.splitlines()[0])["signing"] is True and json.loads(report.read_text())["signing"] is not None
 
 
 def test_a_planned_mission_flown_over_mavlink_matches_the_grid_world():
-    # the fleet runs as its own `modn sitl` process, the scripted pilot flies the planner
-    # step by step on the simulated clock; the report must match the grid world. A flight
-    # whose pilot was itself late (a busy shared host stalls it) proves nothing either way,
-    # so it is flown again, up to three times; a failure with an on-time pilot fails at once.
+    # the scripted pilot flies the planner step by step over MAVLink; the fleet's report must
+    # match the grid world. On simulated time (ground/testing.py) the pilot is never late, so
+    # the flight is the same every run. (`modn sitl` as a process: the tests above, and
+    # benchmarks/bench_sitl.py, which flies this mission against it at rising speed-ups.)
     s = presets.get("paper-fixed")
     m = sample_missions(s, 1, 0)
     plan = make_plan(s, m)
-    for attempt in range(3):
-        result = fly_with_sitl_process(s, m, plan, speed=10.0)
-        if result.correct or result.max_late_s < 0.05:
-            break
+    with simulated_fleet_and_pilot(s, speed=10.0, missions=m) as (fleet, pilot):
+        result = fly_and_judge(fleet, pilot, plan)
+    assert result.max_late_s <= 0.05 + 1e-9  # a step is due between two manual-clock steps at most
     assert result.tasks_done and result.violations == 0
     assert abs(result.task_steps_fleet - plan.task_steps) <= 0.5
     assert result.energy_error <= 0.01, (result.energy_j, result.expected_j, result.max_late_s)

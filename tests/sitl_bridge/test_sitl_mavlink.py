@@ -1,4 +1,6 @@
-"""The fleet over real UDP on loopback, seen by plain pymavlink clients."""
+"""The fleet seen by MAVLink clients: a plain pymavlink client over real UDP on loopback
+(the real-time smoke test: it waits on conditions with generous deadlines and asserts no
+timing), and scripted flights on simulated time over the memory network (deterministic)."""
 from __future__ import annotations
 
 import os
@@ -15,18 +17,17 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from mission import presets  # noqa: E402
 from mission.geo import cell_to_ned, home_latlon  # noqa: E402
 from sitl_bridge import Fleet, VehicleConfig  # noqa: E402
-from sitl_bridge.ardupilot import CopterMode  # noqa: E402
-from ground.testing import fleet_and_pilot, free_port  # noqa: E402
-
-# real-time MAVLink over loopback on a shared 2-core machine: a starved thread can miss a
-# timing bound now and then; a failure that repeats three times is a real one
-pytestmark = pytest.mark.flaky(reruns=2)
+from ground.testing import simulated_fleet_and_pilot  # noqa: E402
+from wire.address import free_udp_port  # noqa: E402
+from wire.ids import GCS_COMPONENT, GCS_SYSTEM, POSITION_ONLY_MASK, CopterMode  # noqa: E402
 
 M = mavlink
 S = presets.get("paper-fixed")
+#: wall seconds a real-time wait may take on a loaded shared host before it counts as lost (a hang guard)
+PATIENCE = 30.0
 
 
-def recv(conn, msg_type, sysid, timeout=3.0, cond=None):
+def recv(conn, msg_type, sysid, timeout=PATIENCE, cond=None):
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         m = conn.recv_match(type=msg_type, blocking=True, timeout=0.1)
@@ -35,7 +36,7 @@ def recv(conn, msg_type, sysid, timeout=3.0, cond=None):
     raise AssertionError(f"no {msg_type} from system {sysid}")
 
 
-def collect(conn, sysid, types, timeout=3.0):
+def collect(conn, sysid, types, timeout=PATIENCE):
     """The first message of each type in ``types`` from ``sysid`` (other traffic skipped)."""
     got, end = {}, time.monotonic() + timeout
     while time.monotonic() < end and set(types) - set(got):
@@ -46,17 +47,18 @@ def collect(conn, sysid, types, timeout=3.0):
     return got
 
 
-def ack(conn, sysid, command, timeout=3.0):
+def ack(conn, sysid, command, timeout=PATIENCE):
     return recv(conn, "COMMAND_ACK", sysid, timeout, cond=lambda m: m.command == command).result
 
 
 def test_plain_pymavlink_client_sees_every_vehicle_and_flies_one():
-    port = free_port()
-    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190, dialect="common")
+    port = free_udp_port()
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=GCS_SYSTEM,
+                                     source_component=GCS_COMPONENT, dialect="common")
     gcs.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)  # a busy test machine may pause us
     with Fleet(S, speed=6, outs=[("127.0.0.1", port)]) as fleet:
         seen, types = set(), {}
-        end = time.monotonic() + 5
+        end = time.monotonic() + PATIENCE
         want = {"HEARTBEAT", "SYS_STATUS", "BATTERY_STATUS", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED",
                 "HOME_POSITION", "EXTENDED_SYS_STATE", "ATTITUDE", "SYSTEM_TIME", "NAMED_VALUE_INT"}
         while time.monotonic() < end and not (len(seen) == 4 and all(want <= t for t in types.values())):
@@ -93,14 +95,15 @@ def test_plain_pymavlink_client_sees_every_vehicle_and_flies_one():
         assert mavutil.mode_string_v10(hb) == "GUIDED"  # pymavlink's ArduCopter mode table reads it
         t.command_long_send(2, 1, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, S.altitude_m)
         assert ack(gcs, 2, M.MAV_CMD_NAV_TAKEOFF) == M.MAV_RESULT_ACCEPTED
-        recv(gcs, "LOCAL_POSITION_NED", 2, timeout=5, cond=lambda m: abs(m.z + S.altitude_m) < 0.01)
+        recv(gcs, "LOCAL_POSITION_NED", 2, cond=lambda m: abs(m.z + S.altitude_m) < 0.01)
         assert recv(gcs, "EXTENDED_SYS_STATE", 2).landed_state == M.MAV_LANDED_STATE_IN_AIR
         # fly to cell (1, 2)
         n, e = cell_to_ned(S, 1, 2)
-        t.set_position_target_local_ned_send(0, 2, 1, M.MAV_FRAME_LOCAL_NED, 0x0DF8, n, e, -S.altitude_m, 0, 0, 0, 0, 0, 0, 0, 0)
-        mid = recv(gcs, "LOCAL_POSITION_NED", 2, timeout=3, cond=lambda m: abs(m.vx) + abs(m.vy) > 1)
+        t.set_position_target_local_ned_send(0, 2, 1, M.MAV_FRAME_LOCAL_NED, POSITION_ONLY_MASK, n, e, -S.altitude_m,
+                                             0, 0, 0, 0, 0, 0, 0, 0)
+        mid = recv(gcs, "LOCAL_POSITION_NED", 2, cond=lambda m: abs(m.vx) + abs(m.vy) > 1)
         assert np.hypot(mid.vx, mid.vy) == pytest.approx(S.speed_mps, rel=1e-3)
-        at = recv(gcs, "LOCAL_POSITION_NED", 2, timeout=5, cond=lambda m: np.hypot(m.x - n, m.y - e) < 0.01)
+        at = recv(gcs, "LOCAL_POSITION_NED", 2, cond=lambda m: np.hypot(m.x - n, m.y - e) < 0.01)
         assert at.vx == 0 and at.vy == 0
         gp = recv(gcs, "GLOBAL_POSITION_INT", 2)
         assert gp.relative_alt == pytest.approx(S.altitude_m * 1000, abs=1)
@@ -133,7 +136,7 @@ def test_plain_pymavlink_client_sees_every_vehicle_and_flies_one():
             assert ack(gcs, 2, cmd) == result, cmd
         hb = recv(gcs, "HEARTBEAT", 2, cond=lambda m: m.custom_mode == CopterMode.RTL)
         # RTL brings it home and lands it (disarmed on landing, like ArduCopter)
-        recv(gcs, "HEARTBEAT", 2, timeout=8, cond=lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+        recv(gcs, "HEARTBEAT", 2, cond=lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
         v = fleet.vehicles[1]
         assert v.landed and v.cell == S.base_xy
         # parameters and the mission list answer so ground stations do not hang
@@ -151,8 +154,8 @@ def test_plain_pymavlink_client_sees_every_vehicle_and_flies_one():
 def test_battery_drains_as_the_energy_model_says_over_a_scripted_flight():
     speed = 40.0
     s = presets.get("tiny").replace(n_drones=1, n_tasks=1, task_cells=(0,), grid_size=5, task_length=1)
-    # a long companion-link timeout: at 40x a starved test process must not trip the failsafe here
-    with fleet_and_pilot(s, speed=speed, vehicle_config=VehicleConfig(link_timeout_s=600)) as (fleet, pilot):
+    # a long companion-link timeout: the pilot sends no heartbeats between its commands here
+    with simulated_fleet_and_pilot(s, speed=speed, vehicle_config=VehicleConfig(link_timeout_s=600)) as (fleet, pilot):
         pilot.take_off_all(s)
         for mid in (M.MAVLINK_MSG_ID_SYSTEM_TIME, M.MAVLINK_MSG_ID_BATTERY_STATUS):
             assert pilot.command(1, M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 100_000) == M.MAV_RESULT_ACCEPTED
@@ -190,7 +193,7 @@ def test_battery_drains_as_the_energy_model_says_over_a_scripted_flight():
 
 def test_companion_link_failsafe_loiter_then_rtl_over_the_network():
     speed = 10.0
-    with fleet_and_pilot(S, speed=speed) as (fleet, pilot):
+    with simulated_fleet_and_pilot(S, speed=speed) as (fleet, pilot):
         pilot.take_off_all(S, sysids=[1])
         pilot.goto_cell(1, S, 2, 2)
         pilot.wait(lambda: fleet.vehicles[0].cell == (2, 2), 5)
@@ -212,7 +215,7 @@ def test_companion_link_failsafe_loiter_then_rtl_over_the_network():
 def test_battery_failsafe_and_faster_drain_fault_over_the_network():
     speed = 30.0
     config = VehicleConfig(link_timeout_s=600)  # this test is about the battery, not the link
-    with fleet_and_pilot(S, speed=speed, faults="1:drain=5", vehicle_config=config) as (fleet, pilot):
+    with simulated_fleet_and_pilot(S, speed=speed, faults="1:drain=5", vehicle_config=config) as (fleet, pilot):
         pilot.take_off_all(S, sysids=[1, 2])
         pilot.goto_cell(1, S, 0, 0)
         pilot.goto_cell(2, S, 0, 0)
@@ -233,7 +236,7 @@ def test_battery_failsafe_and_faster_drain_fault_over_the_network():
 
 
 def test_camera_capture_at_a_task_completes_units_and_progress_is_published():
-    with fleet_and_pilot(S, speed=20) as (fleet, pilot):
+    with simulated_fleet_and_pilot(S, speed=20) as (fleet, pilot):
         assert pilot.wait(lambda: pilot.progress.get("TASKS") == 4 and "T3_REM" in pilot.progress, 3)
         assert pilot.progress["T0_CELL"] == 6 and pilot.progress["T0_REM"] == 5
         pilot.take_off_all(S, sysids=[1])
