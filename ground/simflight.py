@@ -25,15 +25,16 @@ from sitl_bridge.fleet import Fleet
 from sitl_bridge.memnet import MemoryNet
 
 FLEET_ADDRESS = ("127.0.0.1", 5760)  # in the memory network only; no real port is bound
+#: drone k's companion listens at COMPANION_BASE_PORT + k of the memory network
+COMPANION_BASE_PORT = 14551
 
 
 def memory_link(net: MemoryNet, clock: ManualClock, drone: int, n: int, speed: float,
                 signing_key: bytes | None = None) -> Link:
     """An onboard Link whose socket is a memory endpoint and whose wall clock is ``clock``."""
-    link = Link(drone, n, "udpin:127.0.0.1:0", signing_key=signing_key, clock=OnboardClock(speed, source=clock))
-    link.sock.close()  # the real socket only gave us a unique address
-    link.sock = net.endpoint(link.address)
-    return link
+    address = ("127.0.0.1", COMPANION_BASE_PORT + drone)
+    return Link(drone, n, f"udpin:{address[0]}:{address[1]}", signing_key=signing_key,
+                clock=OnboardClock(speed, source=clock), sock=net.endpoint(address))
 
 
 def drain(link: Link) -> int:

@@ -66,15 +66,21 @@ class Link:
     """The companion's end of the fleet's radio network (one UDP socket on loopback)."""
 
     def __init__(self, drone: int, n_vehicles: int, url: str, signing_key: bytes | None = None,
-                 clock: SimClock | None = None, link_id: int | None = None):
+                 clock: SimClock | None = None, link_id: int | None = None, sock=None):
+        """``sock``: an already bound, non-blocking socket-like object (``recvfrom``, ``sendto``,
+        ``getsockname``, ``close``) to use instead of binding ``url``'s, e.g. an endpoint of the
+        in-memory network of a simulated flight (ground/simflight.py); then :meth:`feed` is how
+        datagrams come in (:meth:`poll` selects on a real socket)."""
         if not 0 <= drone < n_vehicles <= MAX_VEHICLES:
             raise InputError(f"drone {drone} is not one of the {n_vehicles} vehicles")
         self.drone, self.sysid, self.n_vehicles = drone, sysid_of(drone), n_vehicles
         self.clock = clock or SimClock()
         host, port = parse_url(url)
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind((host, port))
-        self.sock.setblocking(False)
+        if sock is None:
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sock.bind((host, port))
+            sock.setblocking(False)
+        self.sock = sock
         self.address = self.sock.getsockname()
         self.peer: tuple[str, int] | None = None  # where our vehicle's valid frames come from
         self.mav = mavlink2.MAVLink(None, srcSystem=self.sysid, srcComponent=COMPANION_COMPONENT)
@@ -120,7 +126,7 @@ class Link:
 
     def feed(self, data: bytes, addr=None) -> int:
         """Parse one datagram; every bad byte or frame is counted and dropped. Returns frames accepted."""
-        now_wall = time.monotonic()
+        now_wall = time.monotonic()  # a simulated flight's clock overrides it (onboard/clock.py, SimClock.wall)
         accepted = 0
         for frame in self.reader.read(data, self.mav.signing.timestamp):
             if self._key is not None:  # our signing clock never runs behind what we verified

@@ -22,12 +22,8 @@ from mission import presets
 from ground.fly import fly_mission
 
 @pytest.fixture(scope="module")
-def low_battery_bundle(tmp_path_factory):
-    from export.bundle_writer import export_untrained
-
-    out = tmp_path_factory.mktemp("fly") / "random-tiny"
-    export_untrained(presets.get("tiny").replace(battery=100.0), out, seed=1)  # a seed that flies away from home
-    return out
+def low_battery_bundle(untrained_bundle):
+    return untrained_bundle("tiny", seed=1, battery=100.0).path  # a seed that flies away from home
 
 
 def test_random_weights_the_shield_brings_everyone_home(tmp_path, low_battery_bundle):

@@ -9,16 +9,11 @@ import sys
 
 import pytest
 
-from mission import presets
 
 
 @pytest.fixture(scope="module")
-def bundle(tmp_path_factory):
-    from export.bundle_writer import export_untrained
-
-    out = tmp_path_factory.mktemp("cli") / "tiny"
-    export_untrained(presets.get("tiny"), out, seed=0)
-    return out
+def bundle(untrained_bundle):
+    return untrained_bundle("tiny").path
 
 
 def onboard(*args):

@@ -18,12 +18,8 @@ from support.simflight import SimFlight
 
 
 @pytest.fixture(scope="module")
-def tiny_bundle(tmp_path_factory):
-    from export.bundle_writer import export_untrained
-
-    out = tmp_path_factory.mktemp("bundles") / "tiny"
-    export_untrained(presets.get("tiny"), out, seed=3)
-    return out
+def tiny_bundle(untrained_bundle):
+    return untrained_bundle("tiny", seed=3).path
 
 
 def fly(tmp_path, runtimes, fleet_scenario=None, faults=None, cfg=None, noise=None, sim_s=300.0):
@@ -52,16 +48,15 @@ def test_flies_takes_off_decides_each_step_and_lands_home(tmp_path, tiny_bundle)
         assert any(r.get("phase") == "return" and "step cap" in r["reason"] for r in recs)
 
 
-def test_a_reach_features_bundle_decides_on_the_reach_segment_in_flight(tmp_path):
+def test_a_reach_features_bundle_decides_on_the_reach_segment_in_flight(tmp_path, untrained_bundle):
     """The onboard loop encodes the optional reach segment from telemetry exactly as the
     trainer's environment does: every logged decision's Q-values are the bundle's Q-values
     of mission.encoder's observation of the logged state and the mission's task cells."""
-    from export.bundle_writer import export_untrained
     from mission.encoder import encode
 
-    s = presets.get("tiny").replace(reach_features=True, name="tiny-reach")
-    export_untrained(s, tmp_path / "bundle", seed=3)
-    rts = [load_bundle(tmp_path / "bundle", drone=k) for k in range(2)]
+    made = untrained_bundle("tiny", seed=3, reach_features=True, name="tiny-reach")
+    s = made.scenario
+    rts = [load_bundle(made.path, drone=k) for k in range(2)]
     summaries, truth, records = fly(tmp_path, rts)
     assert all(sm["ok"] for sm in summaries), summaries
     tasks = sample_missions(s, 1, 0).task_xy[0]
