@@ -1,7 +1,7 @@
 """The companion's MAVLink 2 link: one UDP socket, typed telemetry, optional signing.
 
 Contract: docs/mavlink.md, coded in wire/. The companion of drone k speaks as system k+1,
-component 191, listens on ``udpin:HOST:PORT`` and hears every vehicle of the fleet.
+component 191 (``wire.ids.COMPANION_COMPONENT``), listens on ``udpin:HOST:PORT`` and hears every vehicle of the fleet.
 Datagrams are split into frames and signatures checked by ``wire.framing.FrameReader``
 (every bad byte or frame counted by reason in ``Link.stats``); this module turns the
 frames into typed telemetry and the task board, and sends.

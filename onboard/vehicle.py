@@ -12,6 +12,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from mission import DISPLACEMENT, Action, Scenario
 from mission.geo import cell_to_ned
+from mission.grid import MOVES
 from wire.ids import CommandState, CopterMode
 
 from .link import Link
@@ -91,7 +92,7 @@ class Vehicle:
         """Fly one grid action from cell ``pos``: a move is a position target at the
         neighbour cell's centre, hover holds at this cell's centre, execute holds and captures."""
         x, y = int(pos[0]), int(pos[1])
-        if action < 8:
+        if action in MOVES:
             dx, dy = DISPLACEMENT[action]
             x = min(max(x + int(dx), 0), self.s.grid_size - 1)
             y = min(max(y + int(dy), 0), self.s.grid_size - 1)

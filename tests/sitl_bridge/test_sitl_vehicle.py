@@ -11,8 +11,9 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from mission import Action, DISPLACEMENT, Missions, presets, step_energy
 from mission.geo import cell_to_ned
-from sitl_bridge.ardupilot import CopterMode
+from mission.grid import MOVES
 from sitl_bridge.faults import Link, LinkFaultSpec, parse_faults
+from wire.ids import COMPANION_COMPONENT, CopterMode
 from wire.signing import SignatureChecker
 from sitl_bridge.vehicle import Vehicle, VehicleConfig
 from sitl_bridge.world import World
@@ -46,7 +47,7 @@ def fly_actions(v: Vehicle, w: World, actions, t: float, dt_split: int = 7):
     for a in actions:
         new = np.clip(pos + DISPLACEMENT[a], 0, s.grid_size - 1)
         units += float(step_energy(s, pos[None], new[None], np.array([a]))[0])
-        if a < 8:
+        if a in MOVES:
             n, e = cell_to_ned(s, *new)
             assert v.goto(float(n), float(e), s.altitude_m)
         if a == Action.EXECUTE and not v.capturing:
@@ -271,7 +272,7 @@ def test_link_drop_dup_delay_reorder_blackout_mute():
 
 
 # ---------------------------------------------------------------------------- signing
-def _signed(key: bytes, timestamp: int, sysid=1, compid=191, link_id=0) -> bytes:
+def _signed(key: bytes, timestamp: int, sysid=1, compid=COMPANION_COMPONENT, link_id=0) -> bytes:
     class Sink:
         data = b""
 
@@ -298,7 +299,7 @@ def test_signature_checker_rules():
     assert not c.check(bytes(forged), own)  # a forged huge timestamp does not lock the sender out
     assert c.check(_signed(key, own + 3), own)
     unsigned = bytearray()
-    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=COMPANION_COMPONENT)
     unsigned = mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 0, 3).pack(mav)
     assert not c.check(bytes(unsigned), own)
     assert not c.check(_signed(key, own - 61 * 100_000, compid=190), own)  # new stream too old
