@@ -22,9 +22,8 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from mission import Scenario  # noqa: E402
 from mission.geo import cell_to_ned  # noqa: E402
-
-from wire.ids import COMPANION_COMPONENT, GCS_COMPONENT, GCS_SYSTEM, POSITION_ONLY_MASK, VEHICLE_COMPONENT  # noqa: E402
-from wire.ids import CopterMode  # noqa: E402
+from wire.ids import (COMPANION_COMPONENT, GCS_COMPONENT, GCS_SYSTEM, POSITION_ONLY_MASK,  # noqa: E402
+                      VEHICLE_COMPONENT, CopterMode)
 from wire.signing import sign_outgoing as sign_outgoing_frames  # noqa: E402  (the parameter is sign_outgoing)
 
 M = mavlink
