@@ -1,0 +1,158 @@
+"""`modn export SRC --target c|lua`: add a generated target to a bundle, parity-gated.
+
+SRC is a bundle (the source of truth) or a training run (exported to a bundle first).
+Everything is staged in a hidden folder beside OUT: the bundle's files (verified against
+their sha256 on the way), the generated files, the manifest with the new files' sha256
+and the target's parity report. Only when the gate passes is the folder renamed to OUT,
+so a failure leaves nothing half-written and an existing OUT untouched.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from mission import N_ACTIONS, Scenario
+from mission.errors import InputError
+from onboard.bundle import MANIFEST, BundleError, read_manifest, read_verified, sha256_file
+from onboard.runtime import load_bundle
+from onboard.shield import default_margin
+
+from . import c_gen
+from .int8 import float_flash_bytes, quantise
+from .states import sample_world_states
+
+TARGETS = ("c", "lua")
+QUANTS = ("float32", "int8")
+DEFAULT_STATES = 1000
+CALIBRATION_SEED_OFFSET = 1_000_003  # calibration states are drawn apart from the parity states
+
+
+def representable(manifest: dict[str, Any], bundle: Path, target: str) -> None:
+    """InputError unless the generated code can express this bundle's network exactly."""
+    net, enc = manifest["network"], manifest["encoder"]
+    problems = []
+    if net.get("kind") != "mlp-q":
+        problems.append(f"network kind {net.get('kind')!r} (only 'mlp-q' is generated)")
+    if net.get("activation") != "relu":
+        problems.append(f"activation {net.get('activation')!r} (only 'relu')")
+    if net.get("dtype") != "float32":
+        problems.append(f"dtype {net.get('dtype')!r} (only float32 weights are read)")
+    if net.get("n_actions") != N_ACTIONS:
+        problems.append(f"{net.get('n_actions')!r} outputs (the action table has {N_ACTIONS})")
+    if enc.get("action_encoding") not in ("scaled", "onehot"):
+        problems.append(f"action encoding {enc.get('action_encoding')!r}")
+    sizes = [net.get("obs_size"), *net.get("hidden", []), net.get("n_actions")]
+    layers = net.get("layers")
+    if not isinstance(layers, list) or [L.get("w") for L in layers] != [[a, b] for a, b in zip(sizes[:-1], sizes[1:])]:
+        problems.append("layer shapes that do not chain obs_size -> hidden -> n_actions")
+    if problems:
+        raise InputError(f"bundle {bundle}: the {target} target cannot represent " + "; ".join(problems))
+
+
+def _stage_bundle(src: Path, stage: Path, **export_kwargs) -> None:
+    """Copy a verified bundle into ``stage``, or export a training run there."""
+    if (src / MANIFEST).is_file():
+        manifest = read_manifest(src)
+        for name in manifest["files"]:
+            data = read_verified(src, manifest, name)
+            (stage / name).parent.mkdir(parents=True, exist_ok=True)
+            (stage / name).write_bytes(data)
+        (stage / MANIFEST).write_bytes((src / MANIFEST).read_bytes())
+    elif src.is_dir():
+        from export.bundle_writer import export_run
+
+        export_run(src, stage / "b", **export_kwargs)
+        for p in (stage / "b").iterdir():
+            p.rename(stage / p.name)
+        (stage / "b").rmdir()
+    else:
+        raise InputError(f"{src}: neither a bundle (no {MANIFEST}) nor a training run directory")
+
+
+def _generate_c(s: Scenario, rt, drones, quant: str, margin: float, note: str, stage: Path, seed: int,
+                n_states: int) -> dict[str, Any]:
+    from .c_parity import c_parity
+
+    layers = {d: [(w, b) for w, b in rt._single[rt.drones.index(d)]] for d in drones}
+    float_bytes = sum(float_flash_bytes(L) for L in layers.values())
+    nets: dict[int, list] = layers
+    if quant == "int8":
+        calib = sample_world_states(s, max(200, n_states), seed + CALIBRATION_SEED_OFFSET).obs(s)
+        nets = {d: quantise(L, calib) for d, L in layers.items()}
+        weight_bytes = sum(q.flash_bytes for L in nets.values() for q in L)
+    else:
+        weight_bytes = float_bytes
+    (stage / c_gen.HEADER).write_text(c_gen.header(s, drones, quant, note), encoding="utf-8")
+    (stage / c_gen.SOURCE).write_text(c_gen.source(s, nets, quant, margin, note), encoding="utf-8")
+    states = sample_world_states(s, n_states, seed)
+    parity = c_parity(s, rt, stage, drones, quant, states, margin)
+    if not parity["passed"]:
+        failed = [k for k, ok in parity["checks"].items() if not ok]
+        raise InputError(f"the {quant} C target fails its parity gate ({'; '.join(failed)}); nothing written. "
+                         f"Details: {json.dumps({k: v for k, v in parity.items() if k != 'checks'})}")
+    return {"files": [c_gen.SOURCE, c_gen.HEADER], "quant": quant, "drones": list(drones),
+            "weight_bytes": weight_bytes, "float32_weight_bytes": float_bytes,
+            "weight_bytes_ratio": weight_bytes / float_bytes, "shield_margin": margin,
+            "state_sampler": "mission.MissionEnv random/planner mix, 1 in 4 batteries redrawn in [0, B] "
+                             "(export/targets/states.py)", "seed": seed, "parity": parity}
+
+
+def export_target(src, out, target: str, quant: str = "float32", drone: int | None = None, force: bool = False,
+                  parity_states: int = DEFAULT_STATES, seed: int = 0, **export_kwargs) -> dict[str, Any]:
+    """Write OUT = the bundle of SRC plus the ``target`` files; returns the new manifest."""
+    from export.bundle_writer import _json_default, _place
+
+    src, out = Path(src), Path(out)
+    if target not in TARGETS:
+        raise InputError(f"--target must be one of {', '.join(TARGETS)}, got {target!r}")
+    if quant not in QUANTS:
+        raise InputError(f"--quant must be one of {', '.join(QUANTS)}, got {quant!r}")
+    if quant == "int8" and target != "c":
+        raise InputError("--quant int8 is a C target option (the Lua applet runs float weights)")
+    if parity_states < 10:
+        raise InputError(f"--parity-states must be >= 10 for a target, got {parity_states}")
+    if out.exists() and not force:
+        raise InputError(f"{out} already exists; pass --force to replace it")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(stage, 0o777 & ~umask)
+    try:
+        _stage_bundle(src, stage, **export_kwargs)
+        try:
+            manifest = read_manifest(stage)
+            s = Scenario.from_dict(manifest["scenario"])
+            representable(manifest, src, target)
+            rt = load_bundle(stage)
+        except BundleError as exc:
+            raise InputError(str(exc).replace(str(stage), str(src))) from None
+        if drone is not None and (isinstance(drone, bool) or not 0 <= drone < s.n_drones):
+            raise InputError(f"--drone must be in [0, {s.n_drones - 1}] for this bundle, got {drone}")
+        drones = tuple(range(s.n_drones)) if drone is None else (int(drone),)
+        margin = default_margin(s)
+        note = f"scenario {s.name}, weights.npz sha256 {manifest['files']['weights.npz']['sha256'][:16]}"
+        if target == "c":
+            info = _generate_c(s, rt, drones, quant, margin, note, stage, seed, parity_states)
+        else:
+            from .lua_gen import generate_lua
+
+            info = generate_lua(s, rt, drones, margin, note, stage, seed, parity_states)
+        for name in info["files"]:
+            manifest["files"][name] = {"sha256": sha256_file(stage / name), "bytes": (stage / name).stat().st_size}
+        manifest.setdefault("targets", {})[target] = info
+        (stage / MANIFEST).write_text(json.dumps(manifest, indent=2, default=_json_default) + "\n", encoding="utf-8")
+        if out.resolve() == src.resolve():
+            force = True  # adding a target to the bundle in place: the staged copy replaces it whole
+        try:
+            _place(stage, out, force)
+        except ValueError as exc:
+            raise InputError(str(exc)) from None
+    finally:
+        if stage.exists():
+            shutil.rmtree(stage, ignore_errors=True)
+    return manifest
