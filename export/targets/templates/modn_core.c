@@ -21,21 +21,22 @@ int modn_drone_loaded(int drone)
 unsigned modn_state_bytes(void) { return (unsigned)sizeof(struct modn_state); }
 
 #if MODN_INT8
-/* int8 x int8 -> int32 dot products, one float multiply per output (per-channel scale) */
+/* int8 weights x int16 activations -> int32 sums, one float multiply per output (per-channel
+ * scale); export/targets/int8.py explains the scheme and why the activations are 16-bit */
 static void dense(const struct modn_layer *L, const float *x, float *y, int relu)
 {
-    signed char xq[MODN_MAX_WIDTH];
+    int16_t xq[MODN_MAX_WIDTH];
     int i, o;
     for (i = 0; i < L->n_in; ++i) {
         float v = x[i] * L->inv_in_scale;
-        v = v > 127.0f ? 127.0f : (v < -127.0f ? -127.0f : v);
-        xq[i] = (signed char)(v >= 0.0f ? (int)(v + 0.5f) : -(int)(0.5f - v));
+        v = v > 32767.0f ? 32767.0f : (v < -32767.0f ? -32767.0f : v);
+        xq[i] = (int16_t)(v >= 0.0f ? (int32_t)(v + 0.5f) : -(int32_t)(0.5f - v));
     }
     for (o = 0; o < L->n_out; ++o) {
         const signed char *w = L->w + (long)o * L->n_in;
-        int32_t acc = 0;  /* |acc| <= 127 * 127 * n_in: fits for any n_in < 133 000 */
+        int32_t acc = 0;  /* |acc| <= 127 * 32767 * n_in < 2^31 (checked at export) */
         for (i = 0; i < L->n_in; ++i)
-            acc += (int)xq[i] * (int)w[i];
+            acc += (int32_t)xq[i] * (int32_t)w[i];
         {
             float v = (float)acc * L->mult[o] + L->b[o];
             y[o] = (relu && v < 0.0f) ? 0.0f : v;
