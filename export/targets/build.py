@@ -53,9 +53,11 @@ def representable(manifest: dict[str, Any], bundle: Path, target: str) -> None:
         raise InputError(f"bundle {bundle}: the {target} target cannot represent " + "; ".join(problems))
 
 
-def _stage_bundle(src: Path, stage: Path, **export_kwargs) -> None:
+def _stage_bundle(src: Path, stage: Path, checkpoint=None, parity_states_bundle: int = 10_000, seed: int = 0) -> None:
     """Copy a verified bundle into ``stage``, or export a training run there."""
     if (src / MANIFEST).is_file():
+        if checkpoint is not None:
+            raise InputError(f"{src} is a bundle; --checkpoint applies to a training run")
         manifest = read_manifest(src)
         for name in manifest["files"]:
             data = read_verified(src, manifest, name)
@@ -65,7 +67,7 @@ def _stage_bundle(src: Path, stage: Path, **export_kwargs) -> None:
     elif src.is_dir():
         from export.bundle_writer import export_run
 
-        export_run(src, stage / "b", **export_kwargs)
+        export_run(src, stage / "b", checkpoint=checkpoint, parity_states=parity_states_bundle, seed=seed)
         for p in (stage / "b").iterdir():
             p.rename(stage / p.name)
         (stage / "b").rmdir()
@@ -74,7 +76,7 @@ def _stage_bundle(src: Path, stage: Path, **export_kwargs) -> None:
 
 
 def _generate_c(s: Scenario, rt, drones, quant: str, margin: float, note: str, stage: Path, seed: int,
-                n_states: int) -> dict[str, Any]:
+                n_states: int, min_agreement: float) -> dict[str, Any]:
     from .c_parity import c_parity
 
     layers = {d: [(w, b) for w, b in rt._single[rt.drones.index(d)]] for d in drones}
@@ -89,11 +91,13 @@ def _generate_c(s: Scenario, rt, drones, quant: str, margin: float, note: str, s
     (stage / c_gen.HEADER).write_text(c_gen.header(s, drones, quant, note), encoding="utf-8")
     (stage / c_gen.SOURCE).write_text(c_gen.source(s, nets, quant, margin, note), encoding="utf-8")
     states = sample_world_states(s, n_states, seed)
-    parity = c_parity(s, rt, stage, drones, quant, states, margin)
+    parity = c_parity(s, rt, stage, drones, quant, states, margin, min_agreement)
     if not parity["passed"]:
         failed = [k for k, ok in parity["checks"].items() if not ok]
-        raise InputError(f"the {quant} C target fails its parity gate ({'; '.join(failed)}); nothing written. "
-                         f"Details: {json.dumps({k: v for k, v in parity.items() if k != 'checks'})}")
+        raise InputError(f"the {quant} C target fails its parity gate ({'; '.join(failed)}): greedy agreement "
+                         f"{parity['argmax_agreement']:.2%}, max |dQ| {parity['max_abs_dq']:.2g}, "
+                         f"{parity['decide_mismatch']} decisions differ, {parity['below_reserve']} below the reserve, "
+                         f"on {parity['states']} states x {len(drones)} drones; nothing written")
     return {"files": [c_gen.SOURCE, c_gen.HEADER], "quant": quant, "drones": list(drones),
             "weight_bytes": weight_bytes, "float32_weight_bytes": float_bytes,
             "weight_bytes_ratio": weight_bytes / float_bytes, "shield_margin": margin,
@@ -102,7 +106,8 @@ def _generate_c(s: Scenario, rt, drones, quant: str, margin: float, note: str, s
 
 
 def export_target(src, out, target: str, quant: str = "float32", drone: int | None = None, force: bool = False,
-                  parity_states: int = DEFAULT_STATES, seed: int = 0, **export_kwargs) -> dict[str, Any]:
+                  parity_states: int = DEFAULT_STATES, seed: int = 0, checkpoint=None,
+                  parity_states_bundle: int = 10_000, int8_min_agreement: float = 0.995) -> dict[str, Any]:
     """Write OUT = the bundle of SRC plus the ``target`` files; returns the new manifest."""
     from export.bundle_writer import _json_default, _place
 
@@ -113,6 +118,8 @@ def export_target(src, out, target: str, quant: str = "float32", drone: int | No
         raise InputError(f"--quant must be one of {', '.join(QUANTS)}, got {quant!r}")
     if quant == "int8" and target != "c":
         raise InputError("--quant int8 is a C target option (the Lua applet runs float weights)")
+    if not 0.5 <= int8_min_agreement <= 1.0:
+        raise InputError(f"--int8-min-agreement must be in [0.5, 1], got {int8_min_agreement}")
     if parity_states < 10:
         raise InputError(f"--parity-states must be >= 10 for a target, got {parity_states}")
     if out.exists() and not force:
@@ -123,7 +130,7 @@ def export_target(src, out, target: str, quant: str = "float32", drone: int | No
     os.umask(umask)
     os.chmod(stage, 0o777 & ~umask)
     try:
-        _stage_bundle(src, stage, **export_kwargs)
+        _stage_bundle(src, stage, checkpoint, parity_states_bundle, seed)
         try:
             manifest = read_manifest(stage)
             s = Scenario.from_dict(manifest["scenario"])
@@ -137,7 +144,7 @@ def export_target(src, out, target: str, quant: str = "float32", drone: int | No
         margin = default_margin(s)
         note = f"scenario {s.name}, weights.npz sha256 {manifest['files']['weights.npz']['sha256'][:16]}"
         if target == "c":
-            info = _generate_c(s, rt, drones, quant, margin, note, stage, seed, parity_states)
+            info = _generate_c(s, rt, drones, quant, margin, note, stage, seed, parity_states, int8_min_agreement)
         else:
             from .lua_gen import generate_lua
 
@@ -156,3 +163,24 @@ def export_target(src, out, target: str, quant: str = "float32", drone: int | No
         if stage.exists():
             shutil.rmtree(stage, ignore_errors=True)
     return manifest
+
+
+def summary(out, target: str, manifest: dict[str, Any]) -> str:
+    info = manifest["targets"][target]
+    par = info["parity"]
+    lines = [f"bundle {out}: {target} target for drones {info['drones']}"
+             + (f", {info['quant']} weights {info['weight_bytes']} bytes ({info['weight_bytes_ratio']:.0%} of float32)"
+                if target == "c" else "")]
+    for name in info["files"]:
+        f = manifest["files"][name]
+        lines.append(f"  {name:<16} {f['bytes']:>9} bytes  sha256 {f['sha256'][:16]}")
+    lines.append(f"parity on {par['states']} world states: max |dQ| {par['max_abs_dq']:.2e}, "
+                 f"decisions equal to onboard {par['decide_equal_onboard']} / {par['states'] * len(info['drones'])}")
+    for check, ok in par["checks"].items():
+        lines.append(f"  [{'x' if ok else ' '}] {check}")
+    if target == "lua":
+        vm = par["vm_instructions"]
+        lines.append(f"Lua VM instructions per decision {vm['decision_median']}, at most {vm['max_per_step_call']} per "
+                     f"step() of {info['rows_per_tick']} neurons (ArduPilot SCR_VM_I_COUNT default {par['vm_budget']}); "
+                     f"module heap {vm['module_heap_kb']:.0f} KB")
+    return "\n".join(lines)

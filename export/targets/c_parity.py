@@ -46,7 +46,7 @@ def run_c_policy(lib: CPolicy, states: WorldStates, drones) -> dict[str, np.ndar
 
 
 def c_parity(s: Scenario, rt, c_dir: Path, drones: tuple[int, ...], quant: str, states: WorldStates,
-             margin: float) -> dict:
+             margin: float, min_agreement: float = INT8_MIN_AGREEMENT) -> dict:
     from onboard.shield import shield_actions
 
     with tempfile.TemporaryDirectory(prefix="modn-c-parity-") as tmp:
@@ -64,12 +64,20 @@ def c_parity(s: Scenario, rt, c_dir: Path, drones: tuple[int, ...], quant: str, 
                                    np.clip(got["act"], 0, 9), margin)
     reserve_ok = above_reserve(s, states, drones, got["decide"], margin)
     finite = bool(np.isfinite(got["q"]).all())
+    # what a flipped choice costs in the float network's own values: Q(best) - Q(chosen), and
+    # how close to a tie the flips were (top-two gap / the state's Q spread)
+    chosen_q = np.take_along_axis(q_ref, np.clip(got["act"], 0, 9)[..., None], -1)[..., 0]
+    regret = q_ref.max(-1) - chosen_q
+    rel_gap = (top2[..., 1] - top2[..., 0]) / np.maximum(q_ref.max(-1) - q_ref.min(-1), 1e-12)
     report = {
         "states": len(states), "drones": list(drones), "quant": quant,
         "encoder_max_abs_diff": float(np.abs(got["obs"].astype(np.float64) - ref_obs).max()),
         "max_abs_dq": float(np.abs(got["q"].astype(np.float64) - q_ref).max()) if finite else float("inf"),
         "argmax_agreement": float(agree.mean()),
         "argmax_checked": int(decisive.sum()),
+        "argmax_agreement_where_gap_over_1pct_of_spread": float(agree[rel_gap > 0.01].mean()) if (rel_gap > 0.01).any() else 1.0,
+        "flips_max_rel_gap": float(rel_gap[~agree].max()) if (~agree).any() else 0.0,
+        "q_regret_mean": float(regret.mean()), "q_regret_max": float(regret.max()),
         "argmax_mismatch_where_decisive": int((~agree & decisive).sum()),
         "decide_equal_onboard": int((got["decide"] == executed).sum()),
         "decide_near_tie_other_side": int(((got["decide"] != executed) & decide_ok).sum()),
@@ -87,7 +95,8 @@ def c_parity(s: Scenario, rt, c_dir: Path, drones: tuple[int, ...], quant: str, 
         "bad drone index and NULL give -1": bad_drone == [-1, -1] and null_state == -1,
     }
     if quant == "int8":
-        checks[f"int8 argmax agreement >= {INT8_MIN_AGREEMENT:.1%}"] = report["argmax_agreement"] >= INT8_MIN_AGREEMENT
+        report["min_agreement"] = min_agreement
+        checks[f"int8 argmax agreement >= {min_agreement:.1%}"] = report["argmax_agreement"] >= min_agreement
     else:
         checks[f"max |dQ| <= {MAX_ABS_DQ:g}"] = report["max_abs_dq"] <= MAX_ABS_DQ
         checks["same argmax where the top-two gap > 1e-4"] = report["argmax_mismatch_where_decisive"] == 0

@@ -4,6 +4,10 @@ Writes BUNDLE_DIR/manifest.json, weights.npz (plain float32 arrays, one set per 
 policy.onnx (all drones) and drone_K.onnx (one per drone), after checking that torch,
 ONNX Runtime, onnx's ReferenceEvaluator and the numpy runtime agree on states drawn from
 the environment (recorded in the manifest). Nothing is written if any check fails.
+
+With --target c|lua (docs/embedded.md) the source may also be a bundle: OUT is that bundle
+plus the generated C99 source and header (float32 or --quant int8) or Lua 5.3 applet, for the
+whole fleet or --drone k, recorded with their sha256 and their own parity gate in the manifest.
 """
 from __future__ import annotations
 
@@ -11,7 +15,8 @@ import json
 
 
 def add_arguments(p) -> None:
-    p.add_argument("run_dir", metavar="RUN_DIR", help="training run directory (written by `modn train`)")
+    p.add_argument("run_dir", metavar="RUN_DIR", help="training run directory (written by `modn train`), "
+                   "or with --target a bundle directory")
     p.add_argument("--checkpoint", default=None,
                    help="checkpoint file, or its name inside RUN_DIR/checkpoints (default: the run's latest)")
     p.add_argument("--out", required=True, metavar="BUNDLE_DIR", help="bundle directory to create")
@@ -20,11 +25,34 @@ def add_arguments(p) -> None:
                    help="environment states for the parity check (default: 10000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the parity states (default: 0)")
     p.add_argument("--json", action="store_true", help="print the manifest as JSON instead of a summary")
+    # generated targets (docs/embedded.md)
+    p.add_argument("--target", choices=("c", "lua"), default=None,
+                   help="also generate the flight-controller target: C99 (modn_policy.c/.h) or a Lua 5.3 ArduPilot applet")
+    p.add_argument("--quant", choices=("float32", "int8"), default="float32",
+                   help="C target weights: float32, or int8 with per-channel scales (default: float32)")
+    p.add_argument("--drone", type=int, default=None, metavar="K",
+                   help="generate drone K's network only (default: the whole fleet)")
+    p.add_argument("--int8-min-agreement", type=float, default=0.995, metavar="X",
+                   help="int8 gate: least share of (state, drone) pairs whose greedy action equals float32's "
+                        "(default: 0.995; recorded in the manifest)")
+    p.add_argument("--target-states", type=int, default=1000,
+                   help="world states for the target's parity gate (default: 1000)")
 
 
 def run(args) -> int:
     from export.bundle_writer import export_run
 
+    if args.target:
+        from export.targets.build import export_target, summary as target_summary
+
+        manifest = export_target(args.run_dir, args.out, args.target, quant=args.quant, drone=args.drone,
+                                 force=args.force, parity_states=args.target_states, seed=args.seed,
+                                 checkpoint=args.checkpoint, parity_states_bundle=args.parity_states,
+                                 int8_min_agreement=args.int8_min_agreement)
+        print(json.dumps(manifest, indent=2) if args.json else target_summary(args.out, args.target, manifest))
+        return 0
+    if args.drone is not None or args.quant != "float32":
+        raise ValueError("--drone and --quant apply to a generated target: add --target c (or lua)")
     manifest = export_run(args.run_dir, args.out, checkpoint=args.checkpoint, force=args.force,
                           parity_states=args.parity_states, seed=args.seed)
     if args.json:
