@@ -1,8 +1,8 @@
 """Bundle -> one C99 source and one header with the whole decision (docs/embedded.md).
 
 The generated part holds only data: the scenario's constants, the shield's return-energy
-and home-move tables, and the weights as ``const`` arrays (rows = output channels, so each
-output is one contiguous dot product). The logic is templates/modn_core.c, the same for
+and home-move tables, and the weights as ``const`` arrays, input-major (w[i][o], the bundle's
+own layout) for the vectorisable loop of templates/modn_core.c. The logic is templates/modn_core.c, the same for
 every bundle. No malloc, no global state, no set-up call: every function is re-entrant.
 Doubles are printed with ``repr`` and float32 with numpy's shortest round-trip form, so
 the C constants are bit-identical to the ones mission/ computes.
@@ -122,14 +122,14 @@ def source(s: Scenario, nets: dict[int, list], quant: str, margin: float, note: 
             if quant == "int8":
                 assert isinstance(L, QuantLayer)
                 n_out, n_in = L.wq.shape
-                out.append(_array("signed char", f"W_{tag}", L.wq, str, 24))
+                out.append(_array("signed char", f"W_{tag}", L.wq.T, str, 24))  # input-major
                 out.append(_array("float", f"M_{tag}", L.mult, _f32))
                 out.append(_array("float", f"B_{tag}", L.b, _f32))
                 rows.append(f"{{{n_in}, {n_out}, W_{tag}, M_{tag}, B_{tag}, {_f32(L.inv_in_scale)}}}")
             else:
                 w, b = L
                 n_in, n_out = w.shape
-                out.append(_array("float", f"W_{tag}", np.ascontiguousarray(w.T), _f32))
+                out.append(_array("float", f"W_{tag}", w, _f32))  # input-major, as the bundle stores it
                 out.append(_array("float", f"B_{tag}", b, _f32))
                 rows.append(f"{{{n_in}, {n_out}, W_{tag}, B_{tag}}}")
         out.append(f"static const struct modn_layer NET_D{d}[MODN_N_LAYERS] = {{\n    " + ",\n    ".join(rows) + "\n};\n")

@@ -19,7 +19,7 @@ from mission.errors import InputError
 from .c_gen import SOURCE
 
 #: strict C99: the target must build with any conforming compiler, warnings are errors
-CFLAGS = ["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-O2"]
+CFLAGS = ["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-O3"]
 
 
 def find_cc() -> str:

@@ -20,40 +20,46 @@ int modn_drone_loaded(int drone)
 
 unsigned modn_state_bytes(void) { return (unsigned)sizeof(struct modn_state); }
 
+/* Both kinds run input-major: for each input i, every output's sum gets x[i] * w[i][o].
+ * Each output still adds its terms in input order (so float results do not depend on the
+ * compiler), but the inner loop over outputs has no dependency chain and vectorises. */
 #if MODN_INT8
 /* int8 weights x int16 activations -> int32 sums, one float multiply per output (per-channel
  * scale); export/targets/int8.py explains the scheme and why the activations are 16-bit */
 static void dense(const struct modn_layer *L, const float *x, float *y, int relu)
 {
-    int16_t xq[MODN_MAX_WIDTH];
+    int32_t acc[MODN_MAX_WIDTH];  /* |acc| <= 127 * 32767 * n_in < 2^31 (checked at export) */
     int i, o;
+    for (o = 0; o < L->n_out; ++o)
+        acc[o] = 0;
     for (i = 0; i < L->n_in; ++i) {
         float v = x[i] * L->inv_in_scale;
+        const signed char *w = L->w + (long)i * L->n_out;
+        int32_t xq;
         v = v > 32767.0f ? 32767.0f : (v < -32767.0f ? -32767.0f : v);
-        xq[i] = (int16_t)(v >= 0.0f ? (int32_t)(v + 0.5f) : -(int32_t)(0.5f - v));
+        xq = v >= 0.0f ? (int32_t)(v + 0.5f) : -(int32_t)(0.5f - v);
+        for (o = 0; o < L->n_out; ++o)
+            acc[o] += xq * (int32_t)w[o];
     }
     for (o = 0; o < L->n_out; ++o) {
-        const signed char *w = L->w + (long)o * L->n_in;
-        int32_t acc = 0;  /* |acc| <= 127 * 32767 * n_in < 2^31 (checked at export) */
-        for (i = 0; i < L->n_in; ++i)
-            acc += (int32_t)xq[i] * (int32_t)w[i];
-        {
-            float v = (float)acc * L->mult[o] + L->b[o];
-            y[o] = (relu && v < 0.0f) ? 0.0f : v;
-        }
+        float v = (float)acc[o] * L->mult[o] + L->b[o];
+        y[o] = (relu && v < 0.0f) ? 0.0f : v;
     }
 }
 #else
 static void dense(const struct modn_layer *L, const float *x, float *y, int relu)
 {
     int i, o;
-    for (o = 0; o < L->n_out; ++o) {
-        const float *w = L->w + (long)o * L->n_in;
-        float acc = L->b[o];
-        for (i = 0; i < L->n_in; ++i)
-            acc += x[i] * w[i];
-        y[o] = (relu && acc < 0.0f) ? 0.0f : acc;
+    for (o = 0; o < L->n_out; ++o)
+        y[o] = L->b[o];
+    for (i = 0; i < L->n_in; ++i) {
+        const float xi = x[i], *w = L->w + (long)i * L->n_out;
+        for (o = 0; o < L->n_out; ++o)
+            y[o] += xi * w[o];
     }
+    if (relu)
+        for (o = 0; o < L->n_out; ++o)
+            y[o] = y[o] < 0.0f ? 0.0f : y[o];
 }
 #endif
 
