@@ -11,6 +11,7 @@ The two sides take turns in rounds so load from other jobs hits both alike.
 """
 from __future__ import annotations
 
+import json
 import struct
 import subprocess
 import tempfile
@@ -36,9 +37,21 @@ static int64_t now_ns(void)
     return (int64_t)t.tv_sec * 1000000000 + t.tv_nsec;
 }
 
+static long peak_rss_kb(void)
+{
+    char line[256];
+    long kb = -1;
+    FILE *f = fopen("/proc/self/status", "r");
+    while (f && fgets(line, sizeof line, f))
+        if (sscanf(line, "VmHWM: %ld", &kb) == 1) break;
+    if (f) fclose(f);
+    return kb;
+}
+
 int main(int argc, char **argv)
 {
-    uint32_t head[3], i, n, r, reps;
+    int64_t t_start = now_ns(), t_first = 0;
+    uint32_t head[3], n, r, reps;
     struct modn_state *st;
     FILE *in, *out;
     int drone, d, sink = 0;
@@ -51,6 +64,8 @@ int main(int argc, char **argv)
     n = head[1];
     st = malloc(n * sizeof *st);  /* the harness allocates; the policy never does */
     if (!st || fread(st, sizeof *st, n, in) != n) return 4;
+    sink += modn_decide(drone, &st[0]);
+    t_first = now_ns();
     for (r = 0; r < 200; ++r) sink += modn_decide(drone, &st[r % n]);  /* warm caches */
     for (r = 0; r < reps; ++r) {
         int64_t t[4];
@@ -73,6 +88,7 @@ int main(int argc, char **argv)
         }
     }
     fclose(out);
+    printf("{\"first_decision_ms\": %.4f, \"peak_rss_kb\": %ld}\n", (t_first - t_start) / 1e6, peak_rss_kb());
     return sink == -12345 ? 5 : 0;
 }
 """
@@ -117,6 +133,12 @@ def measure(c_dir: Path, bundle: Path, drone: int = 0, repeats: int = 2000, roun
         blob = b"".join(bytes(pack_state(cls, *states.one(i))) for i in range(len(states)))
         (tmp / "in.bin").write_bytes(struct.pack("<3I", 0x4E444F4D, len(states), len(blob) // len(states)) + blob)
         clock = time.perf_counter_ns
+        cold = []
+        for _ in range(3):  # a fresh process: start, read the states, one decision
+            t0 = time.perf_counter()
+            p = subprocess.run([str(exe), str(tmp / "in.bin"), str(tmp / "cold.bin"), str(drone), "1"],
+                               capture_output=True, text=True, timeout=60)
+            cold.append((time.perf_counter() - t0, json.loads(p.stdout.strip().splitlines()[-1])))
         for r in range(rounds):
             p = subprocess.run([str(exe), str(tmp / "in.bin"), str(tmp / "out.bin"), str(drone), str(per_round)],
                                capture_output=True, text=True, timeout=300)
@@ -138,6 +160,10 @@ def measure(c_dir: Path, bundle: Path, drone: int = 0, repeats: int = 2000, roun
                 samples["numpy_act"].append(t1 - t0)
                 samples["numpy_decide"].append(t2 - t1)
     out = {k: _stats(v) for k, v in samples.items()}
+    out["cold_start"] = {"in_process_ms": float(np.median([c[1]["first_decision_ms"] for c in cold])),
+                         "process_wall_ms": 1e3 * float(np.median([c[0] for c in cold])),
+                         "peak_rss_mb": float(np.median([c[1]["peak_rss_kb"] for c in cold])) / 1024,
+                         "runs": len(cold), "heavy_imports": []}
     out["protocol"] = (f"{per_round * rounds} calls per kind in {rounds} interleaved rounds, each timed alone "
                        f"(C: clock_gettime in the harness, cc {' '.join(CFLAGS)}; numpy: perf_counter_ns); "
                        "act = encode + forward + argmax, decide = act + shield")

@@ -203,7 +203,9 @@ def mcu_section(bundle: Path, quant: str = "float32", drone: int | None = 0, n_s
     s = rt.scenario
     with tempfile.TemporaryDirectory(prefix="modn-mcu-") as tmp:
         tmp = Path(tmp)
-        manifest = export_target(bundle, tmp / "t", "c", quant=quant, drone=drone, parity_states=n_states, seed=seed)
+        # the gate on at least 1000 states, as `modn export` does, however few the boards then run
+        manifest = export_target(bundle, tmp / "t", "c", quant=quant, drone=drone, parity_states=max(n_states, 1000),
+                                 seed=seed)
         info = manifest["targets"]["c"]
         drones = tuple(info["drones"])
         states = sample_world_states(s, n_states, seed + 17)  # fresh states, not the gate's own

@@ -72,7 +72,7 @@ def test_cli_bench_on_a_bundle_writes_json_markdown_and_png(bundle, tmp_path, ca
     assert main(["bench", "--bundle", str(bundle), "--repeats", "100", "--cold-runs", "1", "--json",
                  "--profile", "raspberry-pi-5", "--profile", "myboard=5,1.5,4", "--out", str(out)]) == 0
     r = json.loads(capsys.readouterr().out)
-    assert set(r["runtimes"]) == set(RUNTIMES)
+    assert set(r["runtimes"]) == set(RUNTIMES) | {"c"}  # + the C target (docs/embedded.md)
     assert [e["profile"] for e in r["energy"]] == ["raspberry-pi-5", "myboard"]
     numpy_cold = r["runtimes"]["numpy"]["cold_start"]
     assert numpy_cold["heavy_imports"] == [] and r["runtimes"]["torch"]["cold_start"]["heavy_imports"] == ["torch"]

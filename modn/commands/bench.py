@@ -28,6 +28,10 @@ def add_arguments(p) -> None:
     p.add_argument("--profile", action="append", default=[], metavar="NAME[=ACTIVE_W,IDLE_W,SPEED]",
                    help="companion-computer profile: a built-in name (raspberry-pi-4, raspberry-pi-5, "
                         "jetson-orin-nano-15w) or your own figures; repeatable (default: all built-ins)")
+    # -- flight-controller targets (issue 13, docs/embedded.md) --
+    p.add_argument("--mcu-states", type=int, default=300, help="parity states run on each emulated Cortex-M board (default: 300)")
+    p.add_argument("--no-embedded", action="store_true", help="skip the C runtime and the Cortex-M section")
+    # -- end flight-controller targets --
     p.add_argument("--json", action="store_true", help="print the report as JSON instead of Markdown")
     p.add_argument("--out", default=None, metavar="DIR", help="also write DIR/bench.json, DIR/bench.md and the chart DIR/bench.png")
 
@@ -47,7 +51,7 @@ def _write(path: Path, text: str) -> None:
 
 
 def run(args) -> int:
-    from export.bench_report import bench_default, markdown, plot, run_bench
+    from export.bench_report import markdown, plot, run_bench
 
     if args.repeats < 10:
         raise ValueError(f"--repeats must be >= 10, got {args.repeats}")
@@ -55,14 +59,27 @@ def run(args) -> int:
         raise ValueError(f"--cold-runs must be >= 1, got {args.cold_runs}")
     profiles = _profiles(args.profile)
     options = dict(drone=args.drone, repeats=args.repeats, cold_runs=args.cold_runs, profiles=profiles)
-    if args.bundle:
-        from onboard.runtime import load_bundle
+    # -- flight-controller targets (issue 13): the bundle outlives run_bench for the C and MCU sections --
+    import tempfile
 
-        load_bundle(args.bundle)  # verify everything before spending minutes on it
-        report = run_bench(Path(args.bundle), **options)
-    else:
-        report = bench_default(scenario_from_args(args), **options)
-    text = markdown(report)
+    from bench.embedded import add_embedded, markdown as embedded_markdown
+    from export.bench_report import default_bundle
+
+    with tempfile.TemporaryDirectory(prefix="modn-bench-") as tmp:
+        if args.bundle:
+            from onboard.runtime import load_bundle
+
+            load_bundle(args.bundle)  # verify everything before spending minutes on it
+            bundle = Path(args.bundle)
+            report = run_bench(bundle, **options)
+        else:
+            s = scenario_from_args(args)
+            bundle = default_bundle(s, Path(tmp))
+            report = run_bench(bundle, bundle_note=f"untrained {s.name} bundle exported for this run", **options)
+        if not args.no_embedded:
+            add_embedded(report, bundle, drone=args.drone, repeats=args.repeats, mcu_states=args.mcu_states)
+    text = markdown(report) + (embedded_markdown(report) if "c_host" in report else "")
+    # -- end flight-controller targets --
     print(json.dumps(report, indent=2) if args.json else text)
     if args.out:
         out = Path(args.out)

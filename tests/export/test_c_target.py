@@ -1,0 +1,159 @@
+"""The C99 target: the whole onboard decision in generated C, gated against numpy + the shield."""
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from export.bundle_writer import export_untrained
+from export.targets.build import export_target
+from export.targets.host_c import CPolicy, compile_shared, find_cc
+from export.targets.states import onboard_decisions, sample_world_states
+from mission import presets
+from mission.errors import InputError
+from modn.cli import main
+from onboard.bundle import sha256_file
+from onboard.runtime import load_bundle
+
+pytestmark = pytest.mark.skipif(shutil.which("cc") is None, reason="no host C compiler (cc): apt-get install -y gcc")
+
+
+@pytest.fixture(scope="module")
+def bundle(tmp_path_factory):
+    out = tmp_path_factory.mktemp("c") / "b"
+    export_untrained(presets.get("paper-fixed"), out, parity_states=300)
+    return out
+
+
+@pytest.fixture(scope="module")
+def c_float(bundle, tmp_path_factory):
+    out = tmp_path_factory.mktemp("c") / "with-c"
+    return out, export_target(bundle, out, "c", parity_states=300)
+
+
+def _lib(c_dir: Path, tmp: Path):
+    return CPolicy(compile_shared(c_dir, tmp / "p.so"), load_bundle(c_dir).scenario)
+
+
+def test_float_target_is_recorded_and_its_gate_passed(c_float):
+    out, m = c_float
+    info = m["targets"]["c"]
+    assert info["parity"]["passed"] and info["quant"] == "float32" and info["drones"] == [0, 1, 2, 3]
+    assert info["parity"]["encoder_max_abs_diff"] == 0.0 and info["parity"]["max_abs_dq"] <= 1e-5
+    assert info["parity"]["decide_mismatch"] == 0 and info["parity"]["shield_changed_action"] > 0
+    on_disk = json.loads((out / "manifest.json").read_text())
+    for name in ("modn_policy.c", "modn_policy.h", "weights.npz", "policy.onnx"):
+        assert on_disk["files"][name]["sha256"] == sha256_file(out / name)
+    load_bundle(out)  # still a valid bundle for the numpy runtime
+    header = (out / "modn_policy.h").read_text()
+    for macro in ("MODN_N_DRONES 4", "MODN_OBS_SIZE 28", "MODN_N_ACTIONS 10"):
+        assert f"#define {macro}" in header
+    assert "malloc" not in (out / "modn_policy.c").read_text()
+
+
+def test_fresh_states_q_within_1e5_and_decisions_equal_onboard(c_float, tmp_path):
+    out, _ = c_float
+    lib, rt = _lib(out, tmp_path), load_bundle(out)
+    s = rt.scenario
+    states = sample_world_states(s, 200, seed=77)  # not the gate's states
+    q_ref, executed, alternative = onboard_decisions(s, rt, states, (0, 1, 2, 3))
+    for i in range(len(states)):
+        st = lib.state(*states.one(i))
+        x = lib.encode(st)
+        assert np.array_equal(x, states.obs(s)[i]) if i < 5 else True
+        for d in range(4):
+            q = lib.q(d, x)
+            assert np.abs(q - q_ref[i, d]).max() <= 1e-5
+            assert lib.decide(d, st) in (executed[i, d], alternative[i, d])
+
+
+def test_bad_drone_null_and_out_of_range_state(c_float, tmp_path):
+    out, _ = c_float
+    lib = _lib(out, tmp_path)
+    s = lib.s
+    states = sample_world_states(s, 3, seed=1)
+    st = lib.state(*states.one(0))
+    assert [lib.decide(d, st) for d in (-1, 4, 1000)] == [-1, -1, -1]
+    assert lib.decide(0, None) == -1
+    assert lib.lib.modn_act(0, None) == -1 and lib.lib.modn_q(0, None, None) == -1
+    assert lib.q(5, np.zeros(28, np.float32)) is None
+    st.drone_xy[0] = s.grid_size  # off the grid
+    assert lib.decide(0, st) == -2
+    st.drone_xy[0] = 0
+    st.battery[1] = float("nan")
+    assert lib.decide(0, st) == -2
+    st.battery[1] = 10.0
+    st.last_action[2] = 10
+    assert lib.decide(0, st) == -2
+
+
+def test_one_drone_build_holds_only_its_network(bundle, tmp_path):
+    m = export_target(bundle, tmp_path / "d2", "c", drone=2, parity_states=100)
+    assert m["targets"]["c"]["drones"] == [2]
+    lib = _lib(tmp_path / "d2", tmp_path)
+    st = lib.state(*sample_world_states(lib.s, 1, seed=3).one(0))
+    assert lib.decide(2, st) >= 0 and lib.decide(1, st) == -1
+    assert lib.lib.modn_drone_loaded(2) == 1 and lib.lib.modn_drone_loaded(0) == 0
+
+
+def test_int8_agreement_reserve_and_flash(bundle, tmp_path):
+    m = export_target(bundle, tmp_path / "q8", "c", quant="int8", parity_states=500)
+    info = m["targets"]["c"]
+    par = info["parity"]
+    assert par["passed"] and par["argmax_agreement"] >= 0.995 and par["below_reserve"] == 0
+    assert par["shield_equal_on_own_argmax"] == 500 * 4
+    assert info["weight_bytes_ratio"] <= 0.40
+    assert "#define MODN_INT8 1" in (tmp_path / "q8" / "modn_policy.h").read_text()
+
+
+def test_int8_under_the_bar_writes_nothing(bundle, tmp_path, monkeypatch):
+    import export.targets.int8
+
+    monkeypatch.setattr(export.targets.int8, "W_MAX", 1)  # ternary weights: far under the bar
+    out = tmp_path / "never"
+    with pytest.raises(InputError, match="int8 C target fails its parity gate.*greedy agreement"):
+        export_target(bundle, out, "c", quant="int8", parity_states=300)
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_a_bundle_the_target_cannot_represent_is_refused(bundle, tmp_path):
+    odd = tmp_path / "odd"
+    shutil.copytree(bundle, odd)
+    m = json.loads((odd / "manifest.json").read_text())
+    m["network"]["activation"] = "tanh"
+    (odd / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(InputError, match="cannot represent activation 'tanh'"):
+        export_target(odd, tmp_path / "out", "c", parity_states=50)
+    assert not (tmp_path / "out").exists()
+
+
+def test_reach_and_onehot_encoders(tmp_path):
+    s = presets.get("tiny").replace(reach_features=True, action_encoding="onehot")
+    export_untrained(s, tmp_path / "b", parity_states=200)
+    m = export_target(tmp_path / "b", tmp_path / "c", "c", parity_states=300)
+    par = m["targets"]["c"]["parity"]
+    assert par["passed"] and par["encoder_max_abs_diff"] == 0.0 and par["decide_mismatch"] == 0
+
+
+def test_cli_export_target_and_its_errors(bundle, tmp_path, capsys):
+    assert main(["export", str(bundle), "--target", "c", "--drone", "1", "--out", str(tmp_path / "c1"),
+                 "--target-states", "100"]) == 0
+    assert "modn_decide = onboard shielded action" in capsys.readouterr().out
+    for argv, message in (
+            (["export", str(bundle), "--target", "c", "--drone", "9", "--out", str(tmp_path / "c9")], "--drone must be in [0, 3]"),
+            (["export", str(tmp_path / "nothing"), "--target", "c", "--out", str(tmp_path / "x")], "neither a bundle"),
+            (["export", str(bundle), "--quant", "int8", "--out", str(tmp_path / "y")], "add --target c")):
+        with pytest.raises(SystemExit) as e:
+            main(argv)
+        err = capsys.readouterr().err
+        assert e.value.code == 2 and message in err and "Traceback" not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c1"]
+
+
+def test_find_cc_names_the_fix(monkeypatch):
+    monkeypatch.setenv("PATH", "/nonexistent")
+    with pytest.raises(InputError, match="apt-get install -y gcc"):
+        find_cc()
