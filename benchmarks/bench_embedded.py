@@ -1,0 +1,119 @@
+"""The policy on the flight controller, side by side in one run (docs/embedded.md):
+C vs numpy decision on this machine, int8 vs float32 weight flash, the Cortex-M4/M7
+firmware's flash, RAM and instructions per decision in QEMU, and the Lua applet's VM
+instructions, for paper-fixed (a given bundle, e.g. a trained one) and grid-8 (K = 26).
+
+    .venv/bin/python benchmarks/bench_embedded.py --bundle bundles/pf [--grid8-bundle B] [--out DIR]
+
+Without --grid8-bundle an untrained grid-8 bundle is exported (costs do not depend on the
+weights' values). Prints a Markdown report for docs/benchmarks.md and writes DIR/embedded.json.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.c_host import measure  # noqa: E402
+from bench.mcu import mcu_section  # noqa: E402
+from export.bench_report import MACHINE_NOTE  # noqa: E402
+from export.bundle_writer import export_untrained  # noqa: E402
+from export.targets.build import export_target  # noqa: E402
+from mission import presets  # noqa: E402
+from mission.errors import InputError  # noqa: E402
+
+
+def one(bundle: Path, name: str, tmp: Path, repeats: int, mcu_states: int) -> dict:
+    r: dict = {"scenario": name, "bundle": str(bundle)}
+    export_target(bundle, tmp / f"{name}-c", "c", parity_states=1000)
+    r["host"] = measure(tmp / f"{name}-c", bundle, drone=0, repeats=repeats)
+    try:
+        m8 = export_target(bundle, tmp / f"{name}-c8", "c", quant="int8", parity_states=1000)
+        r["int8_gate"] = "passed at the default bar (99.5 %)"
+    except InputError as exc:  # report the miss, then measure the build with the bar lowered, flagged
+        r["int8_gate"] = f"FAILED at the default bar: {exc}"
+        m8 = export_target(bundle, tmp / f"{name}-c8", "c", quant="int8", parity_states=1000, int8_min_agreement=0.95)
+    c8 = m8["targets"]["c"]
+    r["int8"] = {k: c8[k] for k in ("weight_bytes", "float32_weight_bytes", "weight_bytes_ratio")}
+    r["int8"]["parity"] = {k: c8["parity"][k] for k in ("argmax_agreement", "argmax_agreement_where_gap_over_1pct_of_spread",
+                                                          "q_regret_mean", "q_regret_max", "below_reserve")}
+    r["mcu_float32_drone0"] = mcu_section(bundle, "float32", drone=0, n_states=mcu_states)["targets"]
+    r["mcu_int8_drone0"] = None
+    try:
+        r["mcu_int8_drone0"] = mcu_section(bundle, "int8", drone=0, n_states=mcu_states)["targets"]
+    except InputError as exc:
+        r["mcu_int8_drone0"] = {"skipped": str(exc)}
+    lua = export_target(bundle, tmp / f"{name}-lua", "lua", drone=0, parity_states=200)["targets"]["lua"]
+    r["lua"] = {"rows_per_tick": lua["rows_per_tick"], **lua["parity"]["vm_instructions"],
+                "decide_mismatch": lua["parity"]["decide_mismatch"], "max_abs_dq": lua["parity"]["max_abs_dq"]}
+    return r
+
+
+def markdown(rows: list[dict], argv: str) -> str:
+    out = [f"Command: `{argv}` ({MACHINE_NOTE}).", "",
+           "| scenario | numpy decision µs | C modn_act µs | C / numpy speed-up | numpy + shield µs | C modn_decide µs | speed-up |",
+           "|---|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        h = r["host"]
+        out.append(f"| {r['scenario']} | {h['numpy_act']['median_us']:.1f} | {h['c_act']['median_us']:.2f} | "
+                   f"{h['numpy_act']['median_us'] / h['c_act']['median_us']:.1f}x | {h['numpy_decide']['median_us']:.1f} | "
+                   f"{h['c_decide']['median_us']:.2f} | {h['numpy_decide']['median_us'] / h['c_decide']['median_us']:.0f}x |")
+    out += ["", "| scenario | build | board | flash B | RAM B | instructions / decision | network only | est. µs CPI 1 / 2 | decisions = host / onboard |",
+            "|---|---|---|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        for label, sec in (("float32, drone 0", r["mcu_float32_drone0"]), ("int8, drone 0", r["mcu_int8_drone0"])):
+            if "skipped" in sec:
+                out.append(f"| {r['scenario']} | {label} | - | skipped: {sec['skipped']} | | | | | |")
+                continue
+            for t, b in sec.items():
+                out.append(f"| {r['scenario']} | {label} | {t} @ {b['mhz']:g} MHz | {b['flash_bytes']} | {b['ram_bytes']} | "
+                           f"{b['instructions_per_decision']:.0f} | {b['instructions_network_only']:.0f} | "
+                           f"{b['est_us']:.0f} / {b['est_us_cpi2']:.0f} | {b['decide_equal_host_c']} / "
+                           f"{b['decide_equal_onboard']} of {b['pairs']} |")
+    out += ["", "| scenario | int8 / float32 weight bytes (fleet) | int8 greedy agreement | where top-two gap > 1 % of spread | Q regret mean / max | below reserve | int8 gate |",
+            "|---|---:|---:|---:|---:|---:|---|"]
+    for r in rows:
+        q, p = r["int8"], r["int8"]["parity"]
+        out.append(f"| {r['scenario']} | {q['weight_bytes']} / {q['float32_weight_bytes']} = {q['weight_bytes_ratio']:.1%} | "
+                   f"{p['argmax_agreement']:.2%} | {p['argmax_agreement_where_gap_over_1pct_of_spread']:.2%} | "
+                   f"{p['q_regret_mean']:.2g} / {p['q_regret_max']:.2g} | {p['below_reserve']} | {r['int8_gate'][:60]} |")
+    out += ["", "| scenario | Lua VM instructions / decision | most in one step() call | neurons per call | module heap KB | decisions differ |",
+            "|---|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        lu = r["lua"]
+        out.append(f"| {r['scenario']} | {lu['decision_median']} | {lu['max_per_step_call']} | {lu['rows_per_tick']} | "
+                   f"{lu['module_heap_kb']:.0f} | {lu['decide_mismatch']} |")
+    return "\n".join(out)
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--bundle", required=True, help="paper-fixed bundle (e.g. a trained one)")
+    p.add_argument("--grid8-bundle", default=None, help="grid-8 bundle (default: export an untrained one)")
+    p.add_argument("--repeats", type=int, default=2000, help="timed host decisions per kind")
+    p.add_argument("--mcu-states", type=int, default=300, help="states run on each emulated board")
+    p.add_argument("--out", default=None, help="write DIR/embedded.json and DIR/embedded.md")
+    args = p.parse_args()
+    with tempfile.TemporaryDirectory(prefix="modn-bench-embedded-") as tmp:
+        tmp = Path(tmp)
+        g8 = Path(args.grid8_bundle) if args.grid8_bundle else tmp / "grid-8"
+        if not args.grid8_bundle:
+            export_untrained(presets.get("grid-8"), g8, parity_states=500)
+        rows = [one(Path(args.bundle), "paper-fixed", tmp, args.repeats, args.mcu_states),
+                one(g8, "grid-8 (K=26)", tmp, args.repeats, args.mcu_states)]
+    text = markdown(rows, "python benchmarks/bench_embedded.py " + " ".join(sys.argv[1:]))
+    print(text)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "embedded.json").write_text(json.dumps(rows, indent=2, default=str) + "\n")
+        (out / "embedded.md").write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
