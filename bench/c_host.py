@@ -93,7 +93,9 @@ int main(int argc, char **argv)
 }
 """
 
-CFLAGS = ["-std=c99", "-O3"]
+#: built for this machine as numpy's BLAS dispatches to it; C99 mode keeps GCC from contracting into FMAs,
+#: so the sums are the ones the parity gate checked
+CFLAGS = ["-std=c99", "-O3", "-march=native"]
 
 
 def build_harness(c_dir: Path, work: Path) -> Path:

@@ -26,7 +26,7 @@ unsigned modn_state_bytes(void) { return (unsigned)sizeof(struct modn_state); }
 #if MODN_INT8
 /* int8 weights x int16 activations -> int32 sums, one float multiply per output (per-channel
  * scale); export/targets/int8.py explains the scheme and why the activations are 16-bit */
-static void dense(const struct modn_layer *L, const float *x, float *y, int relu)
+static void dense(const struct modn_layer *L, const float *restrict x, float *restrict y, int relu)
 {
     int32_t acc[MODN_MAX_WIDTH];  /* |acc| <= 127 * 32767 * n_in < 2^31 (checked at export) */
     int i, o;
@@ -47,7 +47,7 @@ static void dense(const struct modn_layer *L, const float *x, float *y, int relu
     }
 }
 #else
-static void dense(const struct modn_layer *L, const float *x, float *y, int relu)
+static void dense(const struct modn_layer *L, const float *restrict x, float *restrict y, int relu)
 {
     int i, o;
     for (o = 0; o < L->n_out; ++o)
