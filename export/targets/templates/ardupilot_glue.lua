@@ -7,7 +7,11 @@
 -- the action: a move is a guided position target at the neighbour cell's centre; execute
 -- holds the cell and triggers the camera. A decision is split over ticks of at most
 -- ROWS_PER_TICK neurons so each call stays inside SCR_VM_I_COUNT (default 10000).
-local DRONE = @@DRONE@@
+local DRONE = @@DRONE@@  -- the first drone in this file, unless the vehicle's system id names another
+if param then  -- drone k flies as system id k + 1 (docs/mavlink.md)
+  local sysid = param:get("SYSID_THISMAV") or param:get("MAV_SYSID")
+  if sysid and M.loaded(math.floor(sysid) - 1) then DRONE = math.floor(sysid) - 1 end
+end
 local CELL_M, ALT_M, STEP_MS = @@CELL_M@@, @@ALT_M@@, @@STEP_MS@@
 local UNITS_PER_J, B_UNITS = @@UNITS_PER_J@@, @@B_UNITS@@
 local ROWS_PER_TICK, TICK_MS, STALE_MS = @@ROWS_PER_TICK@@, 20, @@STALE_MS@@
