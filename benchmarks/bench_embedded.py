@@ -42,11 +42,9 @@ def one(bundle: Path, name: str, tmp: Path, repeats: int, mcu_states: int) -> di
     r["int8"]["parity"] = {k: c8["parity"][k] for k in ("argmax_agreement", "argmax_agreement_where_gap_over_1pct_of_spread",
                                                           "q_regret_mean", "q_regret_max", "below_reserve")}
     r["mcu_float32_drone0"] = mcu_section(bundle, "float32", drone=0, n_states=mcu_states)["targets"]
-    r["mcu_int8_drone0"] = None
-    try:
-        r["mcu_int8_drone0"] = mcu_section(bundle, "int8", drone=0, n_states=mcu_states)["targets"]
-    except InputError as exc:
-        r["mcu_int8_drone0"] = {"skipped": str(exc)}
+    # the int8 build's costs do not depend on whether it met the bar; measured at the bar the gate used above
+    bar = 0.995 if r["int8_gate"].startswith("passed") else 0.95
+    r["mcu_int8_drone0"] = mcu_section(bundle, "int8", drone=0, n_states=mcu_states, int8_min_agreement=bar)["targets"]
     lua = export_target(bundle, tmp / f"{name}-lua", "lua", drone=0, parity_states=200)["targets"]["lua"]
     r["lua"] = {"rows_per_tick": lua["rows_per_tick"], **lua["parity"]["vm_instructions"],
                 "decide_mismatch": lua["parity"]["decide_mismatch"], "max_abs_dq": lua["parity"]["max_abs_dq"]}
@@ -65,7 +63,8 @@ def markdown(rows: list[dict], argv: str) -> str:
     out += ["", "| scenario | build | board | flash B | RAM B | instructions / decision | network only | est. µs CPI 1 / 2 | decisions = host / onboard |",
             "|---|---|---|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
-        for label, sec in (("float32, drone 0", r["mcu_float32_drone0"]), ("int8, drone 0", r["mcu_int8_drone0"])):
+        int8_label = "int8, drone 0" + ("" if r["int8_gate"].startswith("passed") else " (bar lowered, see below)")
+        for label, sec in (("float32, drone 0", r["mcu_float32_drone0"]), (int8_label, r["mcu_int8_drone0"])):
             if "skipped" in sec:
                 out.append(f"| {r['scenario']} | {label} | - | skipped: {sec['skipped']} | | | | | |")
                 continue
