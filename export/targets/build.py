@@ -153,8 +153,6 @@ def export_target(src, out, target: str, quant: str = "float32", drone: int | No
             manifest["files"][name] = {"sha256": sha256_file(stage / name), "bytes": (stage / name).stat().st_size}
         manifest.setdefault("targets", {})[target] = info
         (stage / MANIFEST).write_text(json.dumps(manifest, indent=2, default=_json_default) + "\n", encoding="utf-8")
-        if out.resolve() == src.resolve():
-            force = True  # adding a target to the bundle in place: the staged copy replaces it whole
         try:
             _place(stage, out, force)
         except ValueError as exc:
