@@ -135,5 +135,13 @@ def source(s: Scenario, nets: dict[int, list], quant: str, margin: float, note: 
         out.append(f"static const struct modn_layer NET_D{d}[MODN_N_LAYERS] = {{\n    " + ",\n    ".join(rows) + "\n};\n")
     table = ", ".join(f"NET_D{d}" if d in nets else "0" for d in range(s.n_drones))
     out.append(f"static const struct modn_layer *const MODN_NETS[MODN_N_DRONES] = {{{table}}};\n")
+    calls, src = [], "(obs)"
+    for i in range(len(widths) - 1):
+        last = i == len(widths) - 2
+        dst = "(q)" if last else f"(h)[{i % 2}]"
+        calls.append(f"dense(&(net)[{i}], {src}, {dst}, {0 if last else 1}, {widths[i]}, {widths[i + 1]})")
+        src = dst
+    out.append("/* the forward pass, layer by layer, sizes as constants */\n#define MODN_FORWARD(net, obs, h, q) do { \\\n    "
+               + "; \\\n    ".join(calls) + "; \\\n} while (0)\n")
     out.append(resources.files("export.targets").joinpath("templates/modn_core.c").read_text(encoding="utf-8"))
     return "\n".join(out)

@@ -20,45 +20,49 @@ int modn_drone_loaded(int drone)
 
 unsigned modn_state_bytes(void) { return (unsigned)sizeof(struct modn_state); }
 
-/* Both kinds run input-major: for each input i, every output's sum gets x[i] * w[i][o].
+/* The layer sizes reach dense() as constants (MODN_FORWARD), so the compiler specialises
+ * each call: the loop over outputs unrolls and its sums stay in registers.
+ * Both kinds run input-major: for each input i, every output's sum gets x[i] * w[i][o].
  * Each output still adds its terms in input order (so float results do not depend on the
  * compiler), but the inner loop over outputs has no dependency chain and vectorises. */
 #if MODN_INT8
 /* int8 weights x int16 activations -> int32 sums, one float multiply per output (per-channel
  * scale); export/targets/int8.py explains the scheme and why the activations are 16-bit */
-static void dense(const struct modn_layer *L, const float *restrict x, float *restrict y, int relu)
+static void dense(const struct modn_layer *L, const float *restrict x, float *restrict y, int relu,
+                  const int n_in, const int n_out)
 {
     int32_t acc[MODN_MAX_WIDTH];  /* |acc| <= 127 * 32767 * n_in < 2^31 (checked at export) */
     int i, o;
-    for (o = 0; o < L->n_out; ++o)
+    for (o = 0; o < n_out; ++o)
         acc[o] = 0;
-    for (i = 0; i < L->n_in; ++i) {
+    for (i = 0; i < n_in; ++i) {
         float v = x[i] * L->inv_in_scale;
-        const signed char *w = L->w + (long)i * L->n_out;
+        const signed char *w = L->w + (long)i * n_out;
         int32_t xq;
         v = v > 32767.0f ? 32767.0f : (v < -32767.0f ? -32767.0f : v);
         xq = v >= 0.0f ? (int32_t)(v + 0.5f) : -(int32_t)(0.5f - v);
-        for (o = 0; o < L->n_out; ++o)
+        for (o = 0; o < n_out; ++o)
             acc[o] += xq * (int32_t)w[o];
     }
-    for (o = 0; o < L->n_out; ++o) {
+    for (o = 0; o < n_out; ++o) {
         float v = (float)acc[o] * L->mult[o] + L->b[o];
         y[o] = (relu && v < 0.0f) ? 0.0f : v;
     }
 }
 #else
-static void dense(const struct modn_layer *L, const float *restrict x, float *restrict y, int relu)
+static void dense(const struct modn_layer *L, const float *restrict x, float *restrict y, int relu,
+                  const int n_in, const int n_out)
 {
     int i, o;
-    for (o = 0; o < L->n_out; ++o)
+    for (o = 0; o < n_out; ++o)
         y[o] = L->b[o];
-    for (i = 0; i < L->n_in; ++i) {
-        const float xi = x[i], *w = L->w + (long)i * L->n_out;
-        for (o = 0; o < L->n_out; ++o)
+    for (i = 0; i < n_in; ++i) {
+        const float xi = x[i], *w = L->w + (long)i * n_out;
+        for (o = 0; o < n_out; ++o)
             y[o] += xi * w[o];
     }
     if (relu)
-        for (o = 0; o < L->n_out; ++o)
+        for (o = 0; o < n_out; ++o)
             y[o] = y[o] < 0.0f ? 0.0f : y[o];
 }
 #endif
@@ -67,16 +71,11 @@ int modn_q(int drone, const float *obs, float *q)
 {
     float h[2][MODN_MAX_WIDTH];
     const struct modn_layer *net;
-    const float *x = obs;
-    int l, i;
+    int i;
     if (!modn_drone_loaded(drone) || obs == 0 || q == 0)
         return -1;
     net = MODN_NETS[drone];
-    for (l = 0; l < MODN_N_LAYERS; ++l) {
-        float *y = (l == MODN_N_LAYERS - 1) ? q : h[l & 1];
-        dense(&net[l], x, y, l < MODN_N_LAYERS - 1);
-        x = y;
-    }
+    MODN_FORWARD(net, obs, h, q);  /* generated: one dense() per layer with its sizes as constants */
     for (i = 0; i < MODN_N_ACTIONS; ++i)  /* a NaN must never pass as a Q-value */
         if (!(q[i] == q[i]))
             return -1;
