@@ -1,7 +1,8 @@
 """Bundle -> one Lua 5.3 file: the policy module plus ArduPilot glue (docs/embedded.md, "Lua").
 
-The weights are Lua tables of doubles printed with ``repr`` of each float32 value, so Lua
-holds exactly the bundle's numbers; it multiplies in double precision, which is why Q-values
+The weights are packed float32 strings, one per output neuron, unpacked a row at a time
+(``string.unpack``), so Lua holds exactly the bundle's numbers in a quarter of the heap a
+table of Lua numbers would take; it multiplies in double precision, which is why Q-values
 agree with numpy's float32 to ~1e-6, not bit for bit. The encoder rounds every value to
 float32 (string.pack "<f") exactly as mission.encoder does.
 """
@@ -28,6 +29,11 @@ def _num(v) -> str:
     return repr(float(v))
 
 
+def _bytes(data: bytes) -> str:
+    """A Lua string literal of raw bytes, every byte as a 3-digit decimal escape (unambiguous)."""
+    return '"' + "".join(f"\\{c:03d}" for c in data) + '"'
+
+
 def _table(values, per_line: int = 8) -> str:
     vals = [_num(v) for v in np.ravel(values)]
     return "{" + ",\n    ".join(", ".join(vals[i:i + per_line]) for i in range(0, len(vals), per_line)) + "}"
@@ -46,13 +52,15 @@ def data_chunk(s: Scenario, nets: dict[int, list], margin: float) -> str:
              "-- return energy B_R per cell and the first move home per cell, index x * GRID + y + 1",
              f"local RETURN_ENERGY = {_table(s.return_energy_table, 4)}",
              "local HOME_ACTION = {" + ", ".join(str(int(a)) for a in s.home_actions) + "}",
-             "-- per drone (0-based key), per layer: w row-major by output neuron, (out - 1) * n_in + in",
+             "-- per drone (0-based key), per layer: w[o] = output neuron o's n_in weights as packed little-endian",
+             "-- float32 (4 bytes each instead of a 16-byte Lua number: the heap ArduPilot gives scripts is small)",
              "local NETS = {}"]
     for d, layers in nets.items():
         rows = []
         for w, b in layers:
             n_in, n_out = w.shape
-            rows.append(f"  {{n_in = {n_in}, n_out = {n_out},\n   w = {_table(np.ascontiguousarray(w.T))},\n"
+            packed = ",\n    ".join(_bytes(np.ascontiguousarray(w[:, o], dtype="<f4").tobytes()) for o in range(n_out))
+            rows.append(f"  {{n_in = {n_in}, n_out = {n_out}, fmt = \"<{'f' * n_in}\",\n   w = {{{packed}}},\n"
                         f"   b = {_table(b)}}}")
         lines.append(f"NETS[{d}] = {{\n" + ",\n".join(rows) + "\n}")
     return "\n".join(lines)

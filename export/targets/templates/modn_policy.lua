@@ -76,12 +76,12 @@ function M.step(job, max_rows)
   local net, rows = job.net, 0
   while job.l <= #net do
     local L, x, y = net[job.l], job.x, job.y
-    local n_in, w, b, relu = L.n_in, L.w, L.b, job.l < #net
+    local n_in, w, b, fmt, relu = L.n_in, L.w, L.b, L.fmt, job.l < #net
     while job.r <= L.n_out do
       if rows >= max_rows then return nil end
       local r = job.r
-      local acc, base = b[r], (r - 1) * n_in
-      for i = 1, n_in do acc = acc + x[i] * w[base + i] end
+      local acc, row = b[r], {sunpack(fmt, w[r])}
+      for i = 1, n_in do acc = acc + x[i] * row[i] end
       if relu and acc < 0 then acc = 0.0 end
       y[r] = acc
       job.r, rows = r + 1, rows + 1
