@@ -15,16 +15,9 @@ import numpy as np
 from mission import N_ACTIONS, Scenario
 from mission.encoder import obs_size
 
+from .lua_budget import rows_per_tick
+
 LUA = "modn_policy.lua"
-#: neurons per ArduPilot tick: the widest row here costs ~6 VM instructions per input, so
-#: ROWS_PER_TICK x 6 x width stays well inside SCR_VM_I_COUNT = 10000 (measured in tests)
-VM_BUDGET = 10_000
-
-
-def rows_per_tick(widest_input: int) -> int:
-    return max(1, int(0.6 * VM_BUDGET // (6 * widest_input + 20)))
-
-
 def _num(v) -> str:
     return repr(float(v))
 

@@ -19,6 +19,7 @@ import numpy as np
 from mission import Scenario
 from mission.errors import InputError
 
+from .lua_budget import VM_BUDGET, rows_per_tick
 from .states import ARGMAX_GAP, WorldStates, onboard_decisions
 
 MAX_ABS_DQ = 1e-5
@@ -130,7 +131,6 @@ def run_lua(lua_file: Path, s: Scenario, states: WorldStates, obs: np.ndarray, r
 
 
 def lua_parity(s: Scenario, rt, lua_file: Path, drones, states: WorldStates, margin: float) -> dict:
-    from .lua_gen import VM_BUDGET, rows_per_tick
 
     obs = states.obs(s)
     rows = rows_per_tick(max(rt._single[0][i][0].shape[0] for i in range(rt.n_layers)))

@@ -10,7 +10,7 @@ import pytest
 
 from export.bundle_writer import export_untrained
 from export.targets.build import export_target
-from export.targets.lua_gen import VM_BUDGET
+from export.targets.lua_budget import VM_BUDGET
 from export.targets.states import WorldStates, onboard_decisions
 from mission import presets
 from mission.geo import cell_to_ned
