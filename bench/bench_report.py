@@ -7,7 +7,6 @@ one that is priced in energy, since that is what flies.
 from __future__ import annotations
 
 import os
-import platform
 import tempfile
 from pathlib import Path
 
@@ -18,24 +17,14 @@ from mission.baselines import baseline
 from mission.errors import InputError
 from onboard.bundle import read_manifest
 
+from .machine import CpuWatch, describe, machine_facts
 from .inference_bench import RUNTIMES, cold_start, measure_latency, model_bytes
 from .power_profiles import PROFILES, decision_energy
 
-MACHINE_NOTE = "shared machine: 2 cores, other engineers' jobs running at the same time"
-
-
-def machine_versions() -> dict:
-    import onnxruntime
-    import torch
-
-    cpu = ""
-    try:
-        cpu = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    return {"python": platform.python_version(), "numpy": np.__version__, "onnxruntime": onnxruntime.__version__,
-            "torch": torch.__version__, "cpu": cpu or platform.processor(), "cores": os.cpu_count(),
-            "note": MACHINE_NOTE}
+def machine_section(during: dict | None = None) -> dict:
+    """The host's measured facts (bench/machine.py) and, if given, what it did while measuring."""
+    facts = machine_facts()
+    return {**facts, "during": during, "summary": describe(facts, during)}
 
 
 def default_bundle(scenario: Scenario, workdir: Path) -> Path:
@@ -55,8 +44,9 @@ def run_bench(bundle: Path, drone: int = 0, repeats: int = 2000, cold_runs: int 
     s = Scenario.from_dict(manifest["scenario"])
     if not 0 <= drone < s.n_drones:
         raise InputError(f"--drone must be in [0, {s.n_drones - 1}], got {drone}")
-    latency = measure_latency(bundle, drone=drone, repeats=repeats)
-    cold = {rt: cold_start(bundle, rt, drone=drone, runs=cold_runs) for rt in RUNTIMES}
+    with CpuWatch() as watch:  # the load beside the timings is measured, not assumed (docs/report.md)
+        latency = measure_latency(bundle, drone=drone, repeats=repeats)
+        cold = {rt: cold_start(bundle, rt, drone=drone, runs=cold_runs) for rt in RUNTIMES}
     sizes = model_bytes(bundle, drone)
     runtimes = {rt: {"decision_one_drone": latency[rt]["one"], "decision_fleet": latency[rt]["fleet"],
                      "cold_start": cold[rt], "model_bytes": sizes[rt]} for rt in RUNTIMES}
@@ -71,7 +61,7 @@ def run_bench(bundle: Path, drone: int = 0, repeats: int = 2000, cold_runs: int 
         "bundle": str(bundle), "bundle_source": bundle_note,
         "scenario": s.name, "n_drones": s.n_drones, "drone": drone,
         "network": f"{net['obs_size']}-{'-'.join(map(str, net['hidden']))}-{net['n_actions']} {net['dtype']}",
-        "machine": machine_versions(),
+        "machine": machine_section(watch.result()),
         "protocol": (f"{repeats} timed decisions per runtime and kind, in 10 interleaved rounds, each call timed alone; "
                      f"decision = mission.encoder.encode + forward + argmax at batch 1, single thread; "
                      f"cold start = fresh process, median of {cold_runs}"),
@@ -87,7 +77,8 @@ def run_bench(bundle: Path, drone: int = 0, repeats: int = 2000, cold_runs: int 
 
 def markdown(r: dict) -> str:
     rows = [f"modn bench: bundle {r['bundle']} ({r['bundle_source']}), scenario {r['scenario']}, "
-            f"{r['n_drones']} drones, network {r['network']}; {r['machine']['cpu']}, {r['machine']['note']}",
+            f"{r['n_drones']} drones, network {r['network']}",
+            "", f"Machine (measured): {r['machine']['summary']}; " + versions_text(r["machine"]) + ".",
             "", f"Protocol: {r['protocol']}.", "",
             "| runtime | one drone median µs | p99 µs | fleet (K=%d) median µs | p99 µs | cold start ms (in process / whole process) | peak RSS MB | model bytes (one / fleet) |" % r["n_drones"],
             "|---|---:|---:|---:|---:|---:|---:|---:|"]
@@ -116,26 +107,79 @@ def markdown(r: dict) -> str:
     return "\n".join(rows)
 
 
+def versions_text(machine: dict) -> str:
+    libs = ", ".join(f"{k} {v}" for k, v in machine.get("libraries", {}).items() if v)
+    return f"{machine.get('os')}, Python {machine.get('python')}, {libs}"
+
+
+#: decision kinds a runtime may report (other issues' runtimes add their own, e.g. a shielded one)
+def _kinds(r: dict) -> list[str]:
+    seen: list[str] = []
+    for x in r["runtimes"].values():
+        for k, v in x.items():
+            if k.startswith("decision_") and isinstance(v, dict) and "median_us" in v and k not in seen:
+                seen.append(k)
+    return seen
+
+
+def _kind_label(kind: str, n_drones: int) -> str:
+    rest = kind[len("decision_"):].replace("_", " ")
+    return rest.replace("fleet", f"fleet, K={n_drones}")
+
+
+def _us(x: float) -> str:
+    """A latency label that stays short across four orders of magnitude."""
+    if x >= 1000:
+        return f"{x / 1000:.2g} ms" if x < 10_000 else f"{x / 1000:.0f} ms"
+    return f"{x:.3g} µs"
+
+
+def latency_panel(ax, r: dict) -> None:
+    """Median bars and p99 markers per runtime and decision kind, on a log axis, so a 15 µs
+    median and a 4 ms p99 are both legible; every runtime in the results gets its group."""
+    names = list(r["runtimes"])
+    kinds = _kinds(r)
+    x = np.arange(len(names))
+    width = 0.8 / max(1, len(kinds))
+    lows, highs = [], []
+    for i, kind in enumerate(kinds):
+        xs, med, p99 = [], [], []
+        for j, n in enumerate(names):
+            v = r["runtimes"][n].get(kind)
+            if isinstance(v, dict) and v.get("median_us"):
+                xs.append(x[j] + (i - (len(kinds) - 1) / 2) * width)
+                med.append(v["median_us"])
+                p99.append(v.get("p99_us", v["median_us"]))
+        if not xs:
+            continue
+        lows.append(min(med))
+        highs.append(max(p99))
+        ax.bar(xs, med, width * 0.9, color=f"C{i}", label=f"{_kind_label(kind, r['n_drones'])}: median (bar), p99 (tick)")
+        ax.vlines(xs, med, p99, color="black", lw=1)
+        ax.scatter(xs, p99, marker="_", s=160, color="black", zorder=3)
+        for xi, m, p in zip(xs, med, p99):
+            ax.annotate(_us(m), (xi, m), xytext=(0, -10), textcoords="offset points", ha="center", va="top",
+                        fontsize=7, color="white", fontweight="bold")
+            ax.annotate(_us(p), (xi, p), xytext=(0, 3), textcoords="offset points", ha="center", va="bottom",
+                        fontsize=7)
+    ax.set_yscale("log")
+    if lows:
+        ax.set_ylim(min(lows) / 4, max(highs) * 3)
+    ax.set_xticks(x, names)
+    ax.set_ylabel("µs per decision (log scale)")
+    ax.set_title("Decision latency at batch 1: encode + forward + argmax", fontsize=10)
+    ax.grid(axis="y", which="both", alpha=0.25)
+    ax.legend(fontsize=7, loc="upper left")
+
+
 def plot(r: dict, path: Path) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.5))
-    names = list(r["runtimes"])
-    x = np.arange(len(names))
-    for i, (kind, label) in enumerate((("decision_one_drone", "one drone"), ("decision_fleet", f"fleet, K={r['n_drones']}"))):
-        med = [r["runtimes"][n][kind]["median_us"] for n in names]
-        p99 = [r["runtimes"][n][kind]["p99_us"] for n in names]
-        bars = ax1.bar(x + (i - 0.5) * 0.38, med, 0.38, label=f"{label} (median; whisker p99)")
-        ax1.errorbar(x + (i - 0.5) * 0.38, med, yerr=[np.zeros(len(med)), np.subtract(p99, med)], fmt="none",
-                     ecolor="black", capsize=3)
-        ax1.bar_label(bars, fmt="%.0f", fontsize=8)
-    ax1.set_xticks(x, names)
-    ax1.set_ylabel("µs per decision (encode + forward + argmax)")
-    ax1.set_title("Decision latency at batch 1 (this machine)")
-    ax1.legend(fontsize=8)
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(13, 5))
+    latency_panel(ax1, r)
 
     prof = [e["profile"] for e in r["energy"]]
     y = np.arange(len(prof))
@@ -150,7 +194,11 @@ def plot(r: dict, path: Path) -> Path:
     ax2.set_xlabel("joules per step (log)")
     ax2.set_title("Energy of one step")
     ax2.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=3)
-    fig.suptitle(f"modn bench: {r['scenario']}, network {r['network']} ({MACHINE_NOTE})", fontsize=9)
+    m = r["machine"]
+    import textwrap
+
+    fig.suptitle(f"modn bench: {r['scenario']}, network {r['network']}\n"
+                 + textwrap.fill(f"measured on: {m['summary']}", 170), fontsize=8)
     fig.tight_layout()
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp.png")

@@ -1,8 +1,9 @@
 """Companion-computer power profiles and the energy arithmetic of one onboard decision.
 
 A profile is a board's power at idle and under CPU load (watts at its 5 V input) and a
-speed factor: how many times longer than on this machine the same single-threaded numpy
-decision takes on that board. Every figure carries its source; ``estimate`` marks the
+speed factor: how many times longer than on the host that measured the latency the same
+single-threaded numpy decision takes on that board (the built-in factors assume an x86-64
+server core as that host, docs/bench.md). Every figure carries its source; ``estimate`` marks the
 ones that are not a published measurement (the speed factors all are: nobody here ran
 modn on those boards). Override any of them with ``modn bench --profile``.
 
@@ -40,19 +41,19 @@ PROFILES: tuple[PowerProfile, ...] = (
         source=("Raspberry Pi 4 Model B at its USB-C input: idle 540 mA = 2.7 W, 4-core stress 1280 mA = 6.4 W "
                 "(RasPi.TV / Jeff Geerling's published Pi 4 measurements); chipwired.com's 36 readings agree "
                 "(idle 2.2-3.0 W, high load 5.1-6.3 W)."),
-        estimate=("speed_factor: Cortex-A72 at 1.5-1.8 GHz vs this x86 server core, from single-core benchmark "
+        estimate=("speed_factor: Cortex-A72 at 1.5-1.8 GHz vs an x86-64 server core as the measuring host, from single-core benchmark "
                   "ratios (about 5-7x); not measured")),
     PowerProfile(
         "raspberry-pi-5", active_w=8.0, idle_w=3.0, speed_factor=2.5,
         source=("Raspberry Pi 5 idle about 3 W at the input (u-labs.de measurement on Raspberry Pi OS 12; "
                 "fromdev.com 2025: 3.0-3.5 W); full CPU load 7-9 W in published reviews."),
-        estimate="active_w (8 W, middle of the reviews' range); speed_factor (Cortex-A76 2.4 GHz, ~2-3x); not measured here"),
+        estimate="active_w (8 W, middle of the reviews' range); speed_factor (Cortex-A76 2.4 GHz vs an x86-64 server core, ~2-3x); not measured"),
     PowerProfile(
         "jetson-orin-nano-15w", active_w=15.0, idle_w=4.0, speed_factor=3.0,
         source=("NVIDIA Jetson Orin Nano 8 GB, nvpmodel 15 W mode (modes 7 W / 15 W; 6x Cortex-A78AE): active = "
                 "the mode's power budget, an upper bound. Idle: NVIDIA developer forum, a stripped-down board "
                 "measured 2.6 W at the carrier input with a Joulescope; a stock dev kit idles higher."),
-        estimate="idle_w (4 W for a stock dev kit); speed_factor (A78AE at 1.5 GHz, CPU inference, ~3x); not measured here"),
+        estimate="idle_w (4 W for a stock dev kit); speed_factor (A78AE at 1.5 GHz vs an x86-64 server core, CPU inference, ~3x); not measured"),
 )
 
 

@@ -14,7 +14,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from bench.bench_report import MACHINE_NOTE, machine_versions
+from bench.machine import CpuWatch, describe, machine_facts
 from bench.inference_bench import RUNTIMES, cold_start, measure_latency
 from export.bundle_writer import export_untrained
 from mission import presets
@@ -26,13 +26,13 @@ def main() -> int:
     p.add_argument("--repeats", type=int, default=5000, help="timed decisions per runtime and kind")
     p.add_argument("--cold-runs", type=int, default=7, help="fresh processes per runtime for the cold start")
     args = p.parse_args()
-    v = machine_versions()
-    print(f"{v['cpu']}, {v['cores']} cores; Python {v['python']}, numpy {v['numpy']}, onnxruntime {v['onnxruntime']}, "
-          f"torch {v['torch']}; {MACHINE_NOTE}.\n")
+    v = machine_facts()
+    libs = v["libraries"]
+    print(f"Python {v['python']}, numpy {libs['numpy']}, onnxruntime {libs['onnxruntime']}, torch {libs['torch']}\n")
     print("| scenario (K, obs) | runtime | one drone median µs | p99 µs | fleet median µs | p99 µs | vs numpy (one / fleet) "
           "| cold start ms in process / whole process | peak RSS MB | torch/onnx imported |")
     print("|---|---|---:|---:|---:|---:|---:|---:|---:|---|")
-    with tempfile.TemporaryDirectory(prefix="bench-inference-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="bench-inference-") as tmp, CpuWatch() as watch:
         for name in args.scenarios:
             s = presets.get(name)
             b = Path(tmp) / name
@@ -46,6 +46,7 @@ def main() -> int:
                       f"{fl['median_us']:.1f} | {fl['p99_us']:.1f} | {one['median_us'] / base['one']['median_us']:.2f}x / "
                       f"{fl['median_us'] / base['fleet']['median_us']:.2f}x | {c['in_process_ms']:.0f} / {c['process_wall_ms']:.0f} | "
                       f"{c['peak_rss_mb']:.1f} | {', '.join(c['heavy_imports']) or 'none'} |", flush=True)
+    print(f"\nMachine (measured): {describe(v, watch.result())}.")  # bench/machine.py
     return 0
 
 

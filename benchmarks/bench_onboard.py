@@ -180,7 +180,7 @@ def main() -> int:
         f"{args.decisions} decisions per scenario; position targets sent by the timed decisions: "
         f"{', '.join(str(r['commands']) for r in rows)} (one per decision).",
         f"Machine: {platform.machine()}, Python {platform.python_version()}, numpy {np.__version__}; "
-        f"load average {load[0]:.1f} on {os.cpu_count()} cores while measuring (shared with other jobs).",
+        f"load average {load[0]:.1f} on {os.cpu_count()} cores just after measuring.",
     ])
     print(text)
     if args.out:
