@@ -25,6 +25,7 @@ COMMANDS = {
     "onboard": ("onboard", "fly one drone's policy over MAVLink (companion computer)"),
     "fly": ("fly", "fleet + onboard agents on loopback: the whole mission on one machine"),
     "demo": ("demo", "the main job: train -> export -> fly on a small scenario"),
+    "report": ("report", "one self-contained HTML page of a run, demo, bundle, benchmark or study folder"),
 }
 
 

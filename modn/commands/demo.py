@@ -66,4 +66,11 @@ def run(args) -> int:
     print(f"\n[3/3] flying mission seed {args.seed} on a simulated MAVLink fleet at {args.speed:g}x")
     report = fly_mission(out / "bundle", seed=args.seed, speed=args.speed, log_dir=out / "flight")
     print(format_report(report))
+    # one page of all of the above (docs/report.md); its path alone is the last line printed
+    import json
+    from report import write_report
+
+    (out / "flight" / "report.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    print("\none page of all of the above (modn report):")
+    print(write_report(out))
     return 0 if report["ok"] else 1
