@@ -81,13 +81,13 @@ def usable_cores() -> int | None:
 
 
 def machine_facts() -> dict:
-    """The host as it is now: CPU, cores, memory, OS, Python and library versions."""
+    """The host as it is now: CPU, cores, memory, OS, Python, library versions, load average."""
     unavailable = [p for p in ("/proc/cpuinfo", "/proc/meminfo", "/proc/stat") if _read(p) is None]
     return {
         "cpu": cpu_model(), "cores": os.cpu_count(), "cores_usable": usable_cores(),
         **meminfo_mb(),
         "os": platform.platform(), "arch": platform.machine(), "python": platform.python_version(),
-        "libraries": library_versions(),
+        "libraries": library_versions(), "loadavg": _loadavg(),
         "unavailable": unavailable,
     }
 

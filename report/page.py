@@ -299,6 +299,30 @@ def study_section(h: Holdings) -> str:
     return "\n".join(out)
 
 
+def machine_rows(m: dict) -> list[list]:
+    mem = m.get("memory_total_mb")
+    load = m.get("loadavg")
+    libs = m.get("libraries") or {}
+    rows = [["CPU", m.get("cpu") or "unknown"], ["cores (usable)", f"{m.get('cores')} ({m.get('cores_usable')})"],
+            ["memory", f"{mem / 1024:.1f} GiB" if isinstance(mem, (int, float)) else "unknown"],
+            ["OS", m.get("os", "-")], ["Python", m.get("python", "-")]]
+    if load:
+        rows.append(["load average (1, 5, 15 min)", ", ".join(f"{x:.2f}" for x in load)])
+    rows += [[name, v] for name, v in libs.items() if v]
+    if m.get("unavailable"):
+        rows.append(["not measurable here", ", ".join(m["unavailable"])])
+    return rows
+
+
+def machine_section(h: Holdings) -> str:
+    out = ["<h2 id=machine>Machine</h2>",
+           "<p>Measured by modn on the host when the files were written (bench/machine.py), not assumed.</p>"]
+    for d, m in h.machines:
+        out.append(f"<h3>machine.json{e(at(h, d))}</h3>")
+        out.append(table(["fact", "measured"], machine_rows(m), "machine"))
+    return "\n".join(out)
+
+
 # ---------------------------------------------------------------------------- the page
 def _scenarios(h: Holdings) -> list[dict]:
     seen, out = set(), []
@@ -324,7 +348,8 @@ def build_page(folder) -> str:
             ("export", "Export", bool(h.bundles), lambda: bundle_section(h)),
             ("flight", "Flight", bool(h.flights), lambda: flight_section(h, scen)),
             ("bench", "Benchmark", bool(h.benches), lambda: bench_section(h)),
-            ("study", "Study", bool(h.studies), lambda: study_section(h))):
+            ("study", "Study", bool(h.studies), lambda: study_section(h)),
+            ("machine", "Machine", bool(h.machines), lambda: machine_section(h))):
         if present:
             parts.append(make())
             nav.append(f'<a href="#{anchor}">{label}</a>')

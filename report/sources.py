@@ -8,7 +8,9 @@
   ``modn demo`` writes it as ``flight/report.json``), and the decision logs ``drone<k>.jsonl``
   beside it;
 * a benchmark: ``bench.json`` with ``runtimes`` (``modn bench --out``), and its ``bench.png``;
-* a study: ``results.json`` with ``rows`` (``modn reproduce``), and the PNGs beside it.
+* a study: ``results.json`` with ``rows`` (``modn reproduce``), and the PNGs beside it;
+* the machine: ``machine.json`` (``modn demo``; bench/machine.py measured it) or the
+  ``machine`` block of ``bench.json``.
 
 Every file is read as data (JSON, CSV); a file that exists but cannot be read is an
 ``InputError`` naming it, so a page never quietly leaves out what the user asked about.
@@ -51,6 +53,7 @@ class Holdings:
     flights: list[Flight] = field(default_factory=list)
     benches: list[tuple[Path, dict, Path | None]] = field(default_factory=list)
     studies: list[tuple[Path, dict, list[Path]]] = field(default_factory=list)
+    machines: list[tuple[Path, dict]] = field(default_factory=list)  # machine.json: measured facts of the host
     configs: list[dict] = field(default_factory=list)  # every run's config.json, a study's runs included
 
     def empty(self) -> bool:
@@ -142,8 +145,12 @@ def find_holdings(root: str | os.PathLike) -> Holdings:
             if isinstance(b, dict) and isinstance(b.get("runtimes"), dict):
                 png = d / "bench.png"
                 h.benches.append((d, b, png if png.is_file() else None))
+        if (d / "machine.json").is_file():
+            doc = read_json(d / "machine.json")
+            if isinstance(doc, dict) and "cores" in doc:
+                h.machines.append((d, doc))
         for p in sorted(d.glob("*.json")):
-            if p.name in ("results.json", "config.json", "eval.json", "manifest.json", "bench.json"):
+            if p.name in ("results.json", "config.json", "eval.json", "manifest.json", "bench.json", "machine.json"):
                 continue
             try:
                 if p.stat().st_size > 50_000_000:

@@ -68,9 +68,11 @@ def run(args) -> int:
     print(format_report(report))
     # one page of all of the above (docs/report.md); its path alone is the last line printed
     import json
+    from bench.machine import machine_facts
     from report import write_report
 
     (out / "flight" / "report.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    (out / "machine.json").write_text(json.dumps(machine_facts(), indent=2) + "\n", encoding="utf-8")
     print("\none page of all of the above (modn report):")
     print(write_report(out))
     return 0 if report["ok"] else 1

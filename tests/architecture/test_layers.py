@@ -23,7 +23,8 @@ ALLOWED = {
     "trainer": {"mission"},
     "export": {"mission", "trainer", "onboard"},
     "bench": {"mission", "wire", "onboard", "export"},
-    "modn": {"mission", "wire", "onboard", "sitl_bridge", "ground", "trainer", "export", "bench"},
+    "report": {"mission"},
+    "modn": {"mission", "wire", "onboard", "sitl_bridge", "ground", "trainer", "export", "bench", "report"},
 }
 PACKAGES = tuple(ALLOWED)
 
