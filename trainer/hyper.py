@@ -50,7 +50,7 @@ class Hyper:
     precision: str = _h("fp32", "arithmetic of the gradient steps: fp32, or bf16 (autocast: matmuls in bfloat16; weights, "
                                 "targets, loss and Adam in float32; acting, evaluation and export stay float32)")
     hidden: tuple[int, ...] = _h((50, 50), "hidden layer widths of every drone's network, comma-separated")
-    threads: int = _h(1, "torch CPU threads (small: the nets are tiny and the machine is shared)")
+    threads: int = _h(1, "torch CPU threads (the networks are tiny, hence 1 by default)")
     window: int = _h(50, "training episodes per row of metrics.csv")
     eval_missions: int = _h(100, "held-out missions of every periodic greedy evaluation")
     final_eval_missions: int = _h(500, "held-out missions of the final greedy evaluation (eval.json)")
