@@ -154,22 +154,22 @@ def latency_panel(ax, r: dict) -> None:
             continue
         lows.append(min(med))
         highs.append(max(p99))
-        ax.bar(xs, med, width * 0.9, color=f"C{i}", label=f"{_kind_label(kind, r['n_drones'])}: median (bar), p99 (tick)")
+        ax.bar(xs, med, width * 0.9, color=f"C{i}", label=_kind_label(kind, r["n_drones"]))
         ax.vlines(xs, med, p99, color="black", lw=1)
         ax.scatter(xs, p99, marker="_", s=160, color="black", zorder=3)
-        for xi, m, p in zip(xs, med, p99):
-            ax.annotate(_us(m), (xi, m), xytext=(0, -10), textcoords="offset points", ha="center", va="top",
-                        fontsize=7, color="white", fontweight="bold")
-            ax.annotate(_us(p), (xi, p), xytext=(0, 3), textcoords="offset points", ha="center", va="bottom",
-                        fontsize=7)
+        for xi, m, p in zip(xs, med, p99):  # upright labels fit however narrow the bars get
+            ax.annotate(_us(m), (xi, m), xytext=(0, -4), textcoords="offset points", ha="center", va="top",
+                        fontsize=7, color="white", fontweight="bold", rotation=90)
+            ax.annotate(_us(p), (xi, p), xytext=(0, 4), textcoords="offset points", ha="center", va="bottom",
+                        fontsize=7, rotation=90)
     ax.set_yscale("log")
     if lows:
-        ax.set_ylim(min(lows) / 4, max(highs) * 3)
+        ax.set_ylim(min(lows) / 10, max(highs) * 12)  # room for the labels below medians and above p99s
     ax.set_xticks(x, names)
     ax.set_ylabel("µs per decision (log scale)")
-    ax.set_title("Decision latency at batch 1: encode + forward + argmax", fontsize=10)
+    ax.set_title("Decision latency at batch 1 (encode + forward + argmax)\nbar: median, tick: p99", fontsize=10)
     ax.grid(axis="y", which="both", alpha=0.25)
-    ax.legend(fontsize=7, loc="upper left")
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=min(4, max(1, len(kinds))))
 
 
 def plot(r: dict, path: Path) -> Path:
@@ -178,7 +178,9 @@ def plot(r: dict, path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(13, 5))
+    bars = sum(1 for x in r["runtimes"].values() for k in _kinds(r) if isinstance(x.get(k), dict))
+    width = max(6.5, 0.55 * bars + 2.5)  # the latency panel grows with the runtimes other parts add
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(width + 6.5, 5.5), gridspec_kw={"width_ratios": [width, 6.5]})
     latency_panel(ax1, r)
 
     prof = [e["profile"] for e in r["energy"]]

@@ -186,6 +186,17 @@ def bundle_section(h: Holdings) -> str:
         rows = [[name, num(x.get("max_abs_dq"), ".3g"), x.get("argmax_checked", "-"), x.get("argmax_mismatch", "-"),
                  "yes" if x.get("passed") else "NO"] for name, x in (par.get("runtimes") or {}).items()]
         out.append(table(["runtime", "max |dQ|", "argmax checked", "argmax mismatches", "passed"], rows, "parity"))
+        targets = {k: v for k, v in (m.get("targets") or {}).items() if isinstance(v, dict)}
+        if targets:  # generated flight-controller targets (C, Lua), each with its own parity gate
+            trows = []
+            for name, t in targets.items():
+                tp = t.get("parity") or {}
+                agree = tp.get("argmax_agreement")
+                trows.append([name, t.get("quant", "-"), ", ".join(map(str, t.get("drones", []))) or "-",
+                              t.get("weight_bytes", "-"), tp.get("states", "-"), num(tp.get("max_abs_dq"), ".3g"),
+                              pct(agree) if isinstance(agree, (int, float)) else "-", "yes" if tp.get("passed") else "NO"])
+            out.append(table(["target", "weights", "drones", "weight bytes", "parity states", "max |dQ|",
+                              "greedy agreement", "passed"], trows, "targets"))
     return "\n".join(out)
 
 
@@ -195,6 +206,8 @@ def flight_section(h: Holdings, scenarios: list[dict]) -> str:
         r = f.report
         out.append(f"<h3>{e(rel(h, f.path))}</h3>")
         scenario = next((s for s in scenarios if r and s.get("name") == r.get("scenario")), scenarios[0] if scenarios else None)
+        if scenario is None and r and r.get("scenario"):
+            scenario = _preset(r["scenario"])  # a flight folder alone: its scenario by name, if it is a preset
         if r:
             sim = r.get("simulation") or {}
             out.append(f"<p>Mission on {e(r.get('scenario'))} at {e(num(r.get('speed'), 'g'))}x"
@@ -218,6 +231,15 @@ def flight_section(h: Holdings, scenarios: list[dict]) -> str:
             out.append("<p>Decision logs only (no saved flight report beside them).</p>")
         out.append(img(flight_picture(f.logs, scenario), "flight picture"))
     return "\n".join(out)
+
+
+def _preset(name: str) -> dict | None:
+    from mission import presets
+
+    try:
+        return presets.get(str(name)).to_dict()
+    except (InputError, KeyError, ValueError):
+        return None
 
 
 def _latency_rows(b: dict) -> list[list]:

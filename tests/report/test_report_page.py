@@ -125,6 +125,22 @@ def test_a_bench_folder_shows_every_runtime_and_its_chart(tmp_path):
     assert len(images(page)) == 1
 
 
+def test_a_bundle_shows_its_parity_gate_and_any_generated_target(tmp_path):
+    d = tmp_path / "bundle"
+    d.mkdir()
+    par = {"source": "torch", "states": 1234, "tolerance": {"max_abs_dq": 1e-5}, "passed": True,
+           "runtimes": {"onnxruntime fleet graph": {"max_abs_dq": 2.5e-7, "argmax_checked": 2468, "argmax_mismatch": 0,
+                                                    "passed": True}}}
+    target = {"quant": "int8", "drones": [0, 1], "weight_bytes": 5555,
+              "parity": {"states": 300, "max_abs_dq": 0.0123, "argmax_agreement": 0.9967, "passed": True}}
+    (d / "manifest.json").write_text(json.dumps({"format": "modn-bundle", "scenario": presets.get("tiny").to_dict(),
+                                                 "network": {"obs_size": 14, "hidden": [64, 64], "n_actions": 10},
+                                                 "parity": par, "targets": {"c": target}}))
+    page = build_page(d)
+    for text in ("1234", "2.5e-07", "2468", "onnxruntime fleet graph", "int8", "5555", "0.0123", "99.7 %"):
+        assert text in page, text
+
+
 def test_decision_logs_alone_draw_the_flight(tmp_path):
     d = tmp_path / "flight"
     make_run(tmp_path / "run")
@@ -200,11 +216,17 @@ def test_modn_demo_ends_with_the_report_path_and_says_nothing_fixed_about_the_ma
     assert_matches_this_host(json.loads((out / "machine.json").read_text()))
 
 
-@pytest.mark.slow
-def test_the_demo_report_renders_in_headless_chromium_with_the_demos_numbers(demo, tmp_path):
-    browser = chromium()
-    if browser is None:
+@pytest.fixture
+def browser():
+    """Requested before ``demo``, so a missing browser skips before the demo is run for it."""
+    found = chromium()
+    if found is None:
         pytest.skip("chromium not found: install it (Debian: apt-get install -y chromium) to render the report")
+    return found
+
+
+@pytest.mark.slow
+def test_the_demo_report_renders_in_headless_chromium_with_the_demos_numbers(browser, demo, tmp_path):
     out, _ = demo
     url = (out / "report.html").resolve().as_uri()
     flags = [browser, *CHROMIUM_FLAGS, f"--user-data-dir={tmp_path / 'profile'}", "--window-size=1200,3000"]
