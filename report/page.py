@@ -138,6 +138,13 @@ def ratios_line(ev: dict) -> str:
     return f'<p>learned greedy policy: {e("; ".join(parts))}</p>' if parts else ""
 
 
+def _float(x) -> float:
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return math.nan
+
+
 def run_section(h: Holdings) -> str:
     out = ["<h2 id=training>Training</h2>"]
     for r in h.runs:
@@ -146,7 +153,7 @@ def run_section(h: Holdings) -> str:
         last = r.metrics[-1] if r.metrics else {}
         facts = [["run folder", rel(h, r.dir)], ["seed", hyper.get("seed", "-")],
                  ["episodes", last.get("episodes", "-")], ["environment steps", last.get("env_steps", "-")],
-                 ["wall time", f"{float(last['wall_time_s']):.0f} s" if last.get("wall_time_s") else "-"]]
+                 ["wall time", num(_float(last.get("wall_time_s")), ".0f") + " s"]]
         if r.eval:
             facts += [["stopped by", r.eval.get("stop", "-")],
                       ["policy evaluated", (r.eval.get("selected") or {}).get("policy", "-")]]

@@ -69,6 +69,14 @@ def read_json(path: Path):
         raise InputError(f"{path} is not valid JSON ({exc})") from None
 
 
+def read_object(path: Path) -> dict:
+    """A JSON file of ours that must hold one object (config.json, eval.json)."""
+    doc = read_json(path)
+    if not isinstance(doc, dict):
+        raise InputError(f"{path} should hold a JSON object, found {type(doc).__name__}")
+    return doc
+
+
 def read_csv(path: Path) -> list[dict]:
     try:
         with open(path, newline="", encoding="utf-8") as f:
@@ -131,8 +139,8 @@ def find_holdings(root: str | os.PathLike) -> Holdings:
                 h.studies.append((d, doc, sorted(p for p in d.glob("*.png") if not p.name.startswith("."))))
                 study_runs.append(d / "runs")
         if (d / "metrics.csv").is_file():
-            config = read_json(d / "config.json") if (d / "config.json").is_file() else None
-            ev = read_json(d / "eval.json") if (d / "eval.json").is_file() else None
+            config = read_object(d / "config.json") if (d / "config.json").is_file() else None
+            ev = read_object(d / "eval.json") if (d / "eval.json").is_file() else None
             h.runs.append(Run(d, read_csv(d / "metrics.csv"), config, ev))
             if isinstance(config, dict):
                 h.configs.append(config)
