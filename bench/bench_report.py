@@ -112,8 +112,9 @@ def versions_text(machine: dict) -> str:
     return f"{machine.get('os')}, Python {machine.get('python')}, {libs}"
 
 
-#: decision kinds a runtime may report (other issues' runtimes add their own, e.g. a shielded one)
 def _kinds(r: dict) -> list[str]:
+    """The decision kinds (``decision_*`` with a median) any runtime reports, in first-seen
+    order: a runtime another part adds may bring its own, e.g. a shielded decision."""
     seen: list[str] = []
     for x in r["runtimes"].values():
         for k, v in x.items():
