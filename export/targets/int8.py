@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mission.errors import InputError
+
 ACT_MAX = 32767
 W_MAX = 127
 
@@ -47,7 +49,7 @@ def quantise(layers: list[tuple[np.ndarray, np.ndarray]], calib_obs: np.ndarray)
     """``layers`` [(w (in, out), b (out,)) float32] and calibration inputs (n, in) -> quantised layers."""
     n_in_max = max(w.shape[0] for w, _ in layers)
     if W_MAX * ACT_MAX * n_in_max >= 2**31:
-        raise ValueError(f"a layer with {n_in_max} inputs could overflow the int32 accumulator")
+        raise InputError(f"the int8 target cannot represent this bundle: a layer with {n_in_max} inputs could overflow the int32 accumulator")
     x = np.asarray(calib_obs, np.float64)
     out = []
     for i, (w, b) in enumerate(layers):

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import json
 
+from mission.errors import InputError
+
 
 def add_arguments(p) -> None:
     p.add_argument("run_dir", metavar="RUN_DIR", help="training run directory (written by `modn train`), "
@@ -52,7 +54,7 @@ def run(args) -> int:
         print(json.dumps(manifest, indent=2) if args.json else target_summary(args.out, args.target, manifest))
         return 0
     if args.drone is not None or args.quant != "float32":
-        raise ValueError("--drone and --quant apply to a generated target: add --target c (or lua)")
+        raise InputError("--drone and --quant apply to a generated target: add --target c (or lua)")
     manifest = export_run(args.run_dir, args.out, checkpoint=args.checkpoint, force=args.force,
                           parity_states=args.parity_states, seed=args.seed)
     if args.json:
