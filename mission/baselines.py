@@ -95,14 +95,26 @@ def summarize(s: Scenario, name: str, result: dict[str, np.ndarray]) -> Report:
 
 
 def baseline(s: Scenario, policy: str, missions: int = 1000, seed: int = 0) -> Report:
-    """Random play or the planner on ``missions`` missions drawn from ``seed``."""
+    """A yardstick (:data:`POLICIES`) on ``missions`` missions drawn from ``seed``."""
     if missions < 1:
         raise ValueError(f"missions must be >= 1, got {missions}")
     m = sample_missions(s, missions, np.random.default_rng(seed))
+    return summarize(s, policy, policy_result(s, m, policy, np.random.default_rng([seed, 1])))
+
+
+#: every yardstick by name: random play, the planner, the proven optimum (small scenarios)
+#: and the proven lower bound (any scenario; see mission/optimum.py)
+POLICIES = ("random", "planner", "optimal", "bound")
+
+
+def policy_result(s: Scenario, m: Missions, policy: str, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """One yardstick on the missions ``m``, as :func:`run_missions` returns it."""
     if policy == "random":
-        fn = random_policy(np.random.default_rng([seed, 1]))
-    elif policy == "planner":
-        fn = planner_policy
-    else:
-        raise ValueError(f"unknown baseline policy {policy!r}; choose random or planner")
-    return summarize(s, policy, run_missions(s, m, fn))
+        return run_missions(s, m, random_policy(rng))
+    if policy == "planner":
+        return run_missions(s, m, planner_policy)
+    if policy in ("optimal", "bound"):
+        from . import optimum  # it builds on this module
+
+        return optimum.optimal_rollout(s, m) if policy == "optimal" else optimum.bound_result(s, m)
+    raise ValueError(f"unknown baseline policy {policy!r}; choose one of {', '.join(POLICIES)}")

@@ -1,7 +1,9 @@
-"""Random play or the simple planner on a scenario: the yardstick for every learned result.
+"""Random play, the simple planner, the proven optimum or the proven lower bound on a scenario:
+the yardsticks for every learned result (docs/optimum.md).
 
 Prints success rate, mean and median steps (failed missions count the step cap) and the
-mean energy used per drone, over missions drawn from --seed.
+mean energy used per drone, over missions drawn from --seed. For ``bound`` the success rate
+is an upper bound and steps and energy are lower bounds that no policy beats.
 """
 from __future__ import annotations
 
@@ -12,7 +14,9 @@ from modn.scenario_args import add_scenario_args, scenario_from_args
 
 def add_arguments(p) -> None:
     add_scenario_args(p)
-    p.add_argument("--policy", choices=["random", "planner"], default="planner", help="which baseline (default: planner)")
+    p.add_argument("--policy", choices=["random", "planner", "optimal", "bound"], default="planner",
+                   help="which baseline: random play, the planner, the exact optimum (small scenarios only, e.g. 5x5 "
+                        "with K = 4) or a proven lower bound (any scenario) (default: planner)")
     p.add_argument("--missions", type=int, default=1000, help="number of missions (default: 1000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the missions and of random play (default: 0)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
@@ -36,4 +40,6 @@ def format_reports(reports) -> str:
     for r in reports:
         rows.append(f"| {r.scenario} | {r.policy} | {r.missions} | {100 * r.success_rate:.1f} % | "
                     f"{r.mean_steps:.1f} | {r.median_steps:.0f} | {r.mean_energy_used:.1f} |")
+    if any(r.policy == "bound" for r in reports):
+        rows.append("(bound: success is an upper bound, steps and energy are lower bounds no policy beats)")
     return "\n".join(rows)
