@@ -1,8 +1,9 @@
-"""Greedy evaluation on fixed held-out missions, beside random play and the planner.
+"""Greedy evaluation on fixed held-out missions, beside random play, the planner and the optimum
+(or its proven lower bound).
 
 The held-out missions come from :data:`EVAL_SEED`, a seed sequence no integer training
 seed can equal, so a policy is never judged on missions it trained on (for scenarios
-with random cells or lengths). Random play and the planner fly the very same missions.
+with random cells or lengths). Random play, the planner and the optimum fly the very same missions.
 """
 from __future__ import annotations
 
@@ -10,7 +11,9 @@ import numpy as np
 import torch
 
 from mission import MissionEnv, Scenario, sample_missions
+from mission import optimum
 from mission.baselines import Policy, random_policy, planner_policy, run_missions, summarize
+from mission.errors import InputError
 
 from .qnet import StackedQNet
 
@@ -46,13 +49,20 @@ def report_dict(report) -> dict:
 
 
 def baseline_reports(s: Scenario, n: int) -> dict[str, dict]:
-    """Random play and the planner on the held-out missions."""
+    """Random play, the planner, the proven lower bound and, where it can be computed, the
+    exact optimum (docs/optimum.md), all on the held-out missions."""
     m = eval_missions(s, n)
     rng = np.random.default_rng([EVAL_SEED[0], EVAL_SEED[1], 1])
-    return {
+    out = {
         "random": report_dict(summarize(s, "random", run_missions(s, m, random_policy(rng)))),
         "planner": report_dict(summarize(s, "planner", run_missions(s, m, planner_policy))),
+        "bound": report_dict(summarize(s, "bound", optimum.bound_result(s, m))),
     }
+    try:
+        out["optimal"] = report_dict(summarize(s, "optimal", optimum.optimal_rollout(s, m)))
+    except InputError:
+        pass  # too large a search, or the battery binds: the bound stands alone
+    return out
 
 
 def evaluate_greedy(s: Scenario, qnet: StackedQNet, n: int, split: str = "test") -> dict:

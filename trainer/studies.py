@@ -166,7 +166,10 @@ def _row(v: Variant, evals: list[dict], windows: list[float]) -> dict:
             "energy_used": _mean_std([e["mean_energy_used"] for e in evals]),
             "train_wall_s": _mean_std([e["wall_time_s"] for e in evals]),
             "random": {k: b["random"][k] for k in ("success_rate", "mean_steps")},
-            "planner": {k: b["planner"][k] for k in ("success_rate", "mean_steps")}}
+            "planner": {k: b["planner"][k] for k in ("success_rate", "mean_steps")},
+            # the proven optimum where it can be computed, else the proven lower bound (docs/optimum.md)
+            "optimum": {"kind": "optimal" if "optimal" in b else "bound",
+                        "mean_steps": b.get("optimal", b.get("bound", {})).get("mean_steps", float("nan"))}}
 
 
 def results_markdown(doc: dict) -> str:
@@ -178,8 +181,11 @@ def results_markdown(doc: dict) -> str:
              "Training-window success is the paper's own metric: the last window of training episodes, with exploration."
              + (f" Scenario changes for every variant: `{' '.join(doc['scenario_changes'])}`."
                 if doc.get("scenario_changes") else ""), "",
-             "| variant | reward | learned success | learned steps | training-window success | random success | random steps | planner success | planner steps | paper's claim |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---:|---|"]
+             "Optimum steps: the proven optimum of the same missions, or (marked >=) a proven lower bound where the "
+             "exact search is out of reach (docs/optimum.md).",
+             "",
+             "| variant | reward | learned success | learned steps | training-window success | random success | random steps | planner success | planner steps | optimum steps | paper's claim |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
     for r in doc["rows"]:
         lines.append(
             f"| {r['variant']} | {r['reward_mode']} | {100 * r['success']['mean']:.1f} ± {100 * r['success']['std']:.1f} % | "
@@ -187,8 +193,15 @@ def results_markdown(doc: dict) -> str:
             f"{100 * r['train_window_success']['mean']:.1f} ± {100 * r['train_window_success']['std']:.1f} % | "
             f"{100 * r['random']['success_rate']:.1f} % | "
             f"{r['random']['mean_steps']:.1f} | {100 * r['planner']['success_rate']:.1f} % | {r['planner']['mean_steps']:.1f} | "
-            f"{r['claim']} |")
+            f"{_optimum_text(r)} | {r['claim']} |")
     return "\n".join(lines) + "\n"
+
+
+def _optimum_text(row: dict) -> str:
+    o = row.get("optimum")  # absent in results written before the optimum existed
+    if o is None:
+        return "-"
+    return f"{'>= ' if o['kind'] == 'bound' else ''}{o['mean_steps']:.2f}"
 
 
 def _plots(study: Study, out: Path) -> None:

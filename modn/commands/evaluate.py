@@ -1,5 +1,6 @@
-"""Greedy evaluation of a training run on fixed held-out missions, beside random play and
-the planner on the very same missions (no exploration; failed missions count the step cap)."""
+"""Greedy evaluation of a training run on fixed held-out missions, beside random play, the
+planner and the proven optimum (small scenarios) or lower bound (any scenario) on the very same
+missions (no exploration; failed missions count the step cap; docs/optimum.md)."""
 from __future__ import annotations
 
 import json

@@ -85,7 +85,17 @@ def format_summary(summary: dict) -> str:
 def format_eval(ev: dict) -> str:
     rows = [f"greedy evaluation on {ev['missions']} held-out missions ({ev['scenario']}):",
             "| policy | success | mean steps | median steps | energy used / drone |", "|---|---:|---:|---:|---:|"]
-    for name, r in (("learned (greedy)", ev), ("random", ev["baselines"]["random"]), ("planner", ev["baselines"]["planner"])):
+    b = ev["baselines"]
+    named = [("learned (greedy)", ev), ("random", b["random"]), ("planner", b["planner"])]
+    named += [(label, b[key]) for key, label in (("optimal", "optimum (proven)"), ("bound", "lower bound (no policy beats it)"))
+              if key in b]
+    for name, r in named:
         rows.append(f"| {name} | {100 * r['success_rate']:.1f} % | {r['mean_steps']:.2f} | {r['median_steps']:.0f} | "
                     f"{r['mean_energy_used']:.1f} |")
+    top = b.get("optimal", b.get("bound"))
+    if top is not None and b["planner"]["mean_steps"] > 0 and top["mean_steps"] > 0:
+        what = "the optimum" if "optimal" in b else "the lower bound"
+        rows.append(f"learned mean steps: {ev['mean_steps'] / b['planner']['mean_steps']:.3f}x the planner, "
+                    f"{ev['mean_steps'] / top['mean_steps']:.3f}x {what}; the planner is "
+                    f"{b['planner']['mean_steps'] / top['mean_steps']:.3f}x {what}")
     return "\n".join(rows)
