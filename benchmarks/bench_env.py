@@ -2,6 +2,7 @@
 plain per-drone reference (mission.reference, the authors' code's structure), side by side.
 
     .venv/bin/python benchmarks/bench_env.py [--repeats 5] [--seconds 0.4] [--malloc tuned|default]
+        [--scenarios paper-fixed grid-8] [--envs 1 64 256 1024]
 
 Both sides step random actions with autoreset and produce the encoded state each step.
 """
@@ -55,15 +56,17 @@ def main() -> None:
     p.add_argument("--seconds", type=float, default=0.4, help="duration of one measurement")
     p.add_argument("--malloc", choices=["tuned", "default"], default="tuned",
                    help="tuned = the malloc thresholds the modn command sets (modn/alloc.py)")
+    p.add_argument("--scenarios", nargs="+", default=["paper-fixed", "grid-8"], help="presets to measure")
+    p.add_argument("--envs", type=int, nargs="+", default=[1, 64, 256, 1024], help="numbers of parallel missions E")
     args = p.parse_args()
     if args.malloc == "tuned":
         from modn.alloc import tune_malloc
         print(f"malloc tuned: {tune_malloc()}")
     print("| K | E | vectorised agent-steps/s | reference agent-steps/s | ratio |")
     print("|---:|---:|---:|---:|---:|")
-    for name in ("paper-fixed", "grid-8"):
+    for name in args.scenarios:
         s = presets.get(name)
-        for E in (1, 64, 256, 1024):
+        for E in args.envs:
             vec, ref = [], []
             for _ in range(args.repeats):  # interleaved, so drift on a shared machine hits both
                 vec.append(vector_rate(s, E, args.seconds))

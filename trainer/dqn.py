@@ -18,6 +18,7 @@ import torch
 from mission import DISPLACEMENT, N_ACTIONS, MissionEnv, Scenario, layout
 from mission.encoder import REACH_ACTIONS
 from mission.grid import MOVE_FOR
+from mission.safety import in_grid_mask
 
 from .hyper import Hyper
 from .qnet import StackedQNet
@@ -95,6 +96,9 @@ class DQNTrainer:
         self.episodes = 0         # ended missions
         self.update_credit = 0.0  # fractional gradient steps owed
         self.last_loss = float("nan")
+        self._pending: list[tuple] = []  # the last n_step - 1 vectorised steps, not yet in the replay
+        cells_xy = np.stack(np.divmod(np.arange(scenario.n_cells), scenario.grid_size), axis=-1)
+        self._in_grid = in_grid_mask(scenario, cells_xy)  # (cells, 10): moves that do not clip
 
     @property
     def epsilon(self) -> float:
@@ -106,7 +110,20 @@ class DQNTrainer:
             greedy = self.policy(torch.from_numpy(obs)).argmax(dim=2).T.numpy()
         E, K = greedy.shape
         explore = self.rng.random((E, K)) < epsilon
+        if self.hyper.mask_explore:
+            return np.where(explore, self._useful_random_actions(), greedy)
         return np.where(explore, self.rng.integers(0, N_ACTIONS, (E, K)), greedy)
+
+    def _useful_random_actions(self) -> np.ndarray:
+        """(E, K) actions drawn uniformly from each drone's useful ones (see Hyper.mask_explore):
+        a clipped move repeats a shorter move or a hover, and execute off an open task only burns energy."""
+        env = self.env
+        useful = self._in_grid[env.cell]                                    # (E, K, 10)
+        tid = np.take_along_axis(env.task_at, env.cell, axis=1)
+        left = np.take_along_axis(env.remaining, np.maximum(tid, 0), axis=1)
+        useful[..., 9] = (tid >= 0) & (left > 0)
+        keys = np.where(useful, self.rng.random(useful.shape), -1.0)
+        return keys.argmax(axis=2)
 
     def _task_permutation_columns(self, shape: tuple[int, int]) -> np.ndarray:
         """Column indices (K, B, obs) that list the tasks of every sample in a random order.
@@ -165,6 +182,9 @@ class DQNTrainer:
             loss = td_loss(self.policy, torch.from_numpy(obs), torch.from_numpy(actions), y)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        if h.lr_half_life:
+            for group in self.optimizer.param_groups:
+                group["lr"] = h.lr * 0.5 ** (self.transitions / h.lr_half_life)
         self.optimizer.step()
         self.updates += 1
         if self.updates % h.target_sync == 0:
@@ -177,7 +197,13 @@ class DQNTrainer:
         actions = self.act(self.obs, self.epsilon)
         next_obs, rewards, terminated, truncated, info = self.env.step(actions)
         # info["final_obs"] is the true next state even where the slot was just reset
-        self.replay.add(self.obs, actions, rewards, info["final_obs"], terminated)
+        if h.n_step == 1:
+            self.replay.add(self.obs, actions, rewards, info["final_obs"], terminated)
+        else:
+            self._pending.append((self.obs, actions, rewards, info["final_obs"], terminated, info["ended"]))
+            if len(self._pending) == h.n_step:
+                self.replay.add(*self._n_step_transition())
+                self._pending.pop(0)
         self.obs = next_obs
         self.transitions += self.env.num_envs
         self.episodes += int(info["ended"].sum())
@@ -188,6 +214,23 @@ class DQNTrainer:
             for _ in range(n):
                 self.last_loss = self.learn()
         return info
+
+    def _n_step_transition(self):
+        """The oldest pending step as an n-step transition: rewards summed with discount until its
+        mission ended (autoreset starts a new one in that slot), the next state where it stopped.
+        The replay's ``terminated`` column carries the extra discount: the target's
+        gamma (1 - t') equals gamma^m (1 - terminated) for a sum over m steps."""
+        g = self.hyper.gamma
+        obs, actions = self._pending[0][:2]
+        ret = np.zeros(self._pending[0][2].shape)
+        alive = np.ones(len(obs), bool)
+        nxt = np.empty_like(self._pending[0][3])
+        term, m = np.zeros(len(obs)), np.zeros(len(obs))
+        for i, (_, _, r, final_obs, te, ended) in enumerate(self._pending):
+            ret += np.where(alive[:, None], g ** i * r, 0.0)
+            nxt[alive], term[alive], m[alive] = final_obs[alive], te[alive], i + 1
+            alive &= ~ended
+        return obs, actions, ret, nxt, 1.0 - g ** (m - 1) * (1.0 - term)
 
     # -------------------------------------------------------------- checkpoint
     def state(self) -> dict:
@@ -201,6 +244,7 @@ class DQNTrainer:
             "rng": json.dumps(self.rng.bit_generator.state),
             "torch_rng": torch.get_rng_state(),
             "env": env,
+            "n_step_pending": [[torch.from_numpy(np.asarray(x)) for x in step] for step in self._pending],
             "counters": {"transitions": self.transitions, "updates": self.updates, "episodes": self.episodes,
                          "update_credit": self.update_credit, "last_loss": self.last_loss},
         }
@@ -214,6 +258,7 @@ class DQNTrainer:
         torch.set_rng_state(st["torch_rng"])
         load_env_state(self.env, st["env"])
         self.obs = self.env.observe()
+        self._pending = [tuple(x.numpy() for x in step) for step in st.get("n_step_pending", [])]
         c = st["counters"]
         self.transitions, self.updates, self.episodes = int(c["transitions"]), int(c["updates"]), int(c["episodes"])
         self.update_credit, self.last_loss = float(c["update_credit"]), float(c["last_loss"])

@@ -47,6 +47,11 @@ class Hyper:
                              "mirror (half of them mirrored across the grid diagonal), both, or auto (both when task cells are random, else off)")
     precision: str = _h("fp32", "arithmetic of the gradient steps: fp32, or bf16 (autocast: matmuls in bfloat16; weights, "
                                 "targets, loss and Adam in float32; acting, evaluation and export stay float32)")
+    n_step: int = _h(1, "n of n-step returns: each stored transition sums n discounted rewards (fewer where the "
+                        "mission ended) and bootstraps gamma^n later (1 = the paper's one-step target)")
+    mask_explore: bool = _h(False, "exploration draws only useful actions: moves that stay inside the grid, hover, and "
+                                   "execute only on an unfinished task (greedy actions, targets and evaluation are unmasked)")
+    lr_half_life: float = _h(0.0, "collected transitions over which the learning rate halves (exponential decay; 0 = constant)")
     hidden: tuple[int, ...] = _h((50, 50), "hidden layer widths of every drone's network, comma-separated")
     threads: int = _h(1, "torch CPU threads (small: the nets are tiny and the machine is shared)")
     window: int = _h(50, "training episodes per row of metrics.csv")
@@ -83,6 +88,12 @@ class Hyper:
                 fail(name, "must be in [0, 1]")
         if self.eps_floor > self.eps_start:
             fail("eps_floor", f"must be <= eps-start ({self.eps_start})")
+        if isinstance(self.n_step, bool) or not isinstance(self.n_step, int) or not 1 <= self.n_step <= 32:
+            fail("n_step", "must be an integer in [1, 32]")
+        if not isinstance(self.mask_explore, bool):
+            fail("mask_explore", "must be true or false")
+        if not self.lr_half_life >= 0:
+            fail("lr_half_life", "must be >= 0 (0 = constant)")
         if self.augment not in AUGMENT:
             fail("augment", f"must be one of {', '.join(AUGMENT)}")
         if self.precision not in PRECISIONS:
