@@ -84,3 +84,21 @@ def test_lr_half_life_halves_the_rate():
 def test_bad_values_are_refused(field, value):
     with pytest.raises(ValueError, match=field.replace("_", "-")):
         Hyper(**{field: value})
+
+
+def test_resume_is_exact_with_n_step_mask_and_lr_decay(tmp_path):
+    import torch
+
+    from trainer.checkpoint import load_checkpoint
+    from trainer.run import Budget, train
+
+    s = presets.get("tiny")
+    h = dataclasses.replace(PROFILES["fast"], num_envs=4, batch_size=16, psi=2, buffer_size=2000, window=10,
+                            hidden=(16,), eval_missions=4, final_eval_missions=4, eval_every_s=1e9,
+                            n_step=3, mask_explore=True, lr_half_life=500.0)
+    train(tmp_path / "straight", s, h, Budget(env_steps=800), progress=False)
+    train(tmp_path / "split", s, h, Budget(env_steps=400), progress=False)
+    train(tmp_path / "split", None, None, Budget(env_steps=800), resume=True, progress=False)
+    a, b = (load_checkpoint(tmp_path / d, with_train_state=True).train_state["policy"] for d in ("straight", "split"))
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0)
