@@ -11,7 +11,6 @@ then judged by the environment (all tasks done, everyone above its return energy
 from __future__ import annotations
 
 from dataclasses import dataclass, asdict
-from typing import Callable
 
 import numpy as np
 
@@ -19,9 +18,10 @@ from .env import MissionEnv
 from .errors import InputError
 from .grid import Action, step_towards
 from .missions import Missions, sample_missions
+from .rollout import Policy, run_missions  # noqa: F401  (run_missions: part of this module's interface)
 from .scenario import Scenario
+from . import optimum
 
-Policy = Callable[[MissionEnv], np.ndarray]
 
 
 def random_policy(rng: np.random.Generator) -> Policy:
@@ -62,29 +62,6 @@ class Report:
         return asdict(self)
 
 
-def run_missions(s: Scenario, missions: Missions, policy: Policy) -> dict[str, np.ndarray]:
-    """Fly every mission once with ``policy`` (a function of the env) in one vectorised env.
-
-    Returns per-mission arrays: success, steps (failed missions count max_steps, as in the
-    paper's metric), raw_steps, energy_used (per drone).
-    """
-    env = MissionEnv(s, num_envs=len(missions), autoreset=False)
-    env.reset(missions=missions)
-    success = np.zeros(len(missions), bool)
-    steps = np.zeros(len(missions), np.int64)
-    energy = np.zeros((len(missions), s.n_drones))
-    for _ in range(s.max_steps):
-        _, _, _, _, info = env.step(policy(env))
-        ended = info["ended"]
-        success[ended] = info["success"][ended]
-        steps[ended] = info["steps"][ended]
-        energy[ended] = info["energy_used"][ended]
-        if not env.active.any():
-            break
-    return {"success": success, "raw_steps": steps, "steps": np.where(success, steps, s.max_steps),
-            "energy_used": energy}
-
-
 def summarize(s: Scenario, name: str, result: dict[str, np.ndarray]) -> Report:
     return Report(
         scenario=s.name, policy=name, missions=int(len(result["success"])),
@@ -96,14 +73,24 @@ def summarize(s: Scenario, name: str, result: dict[str, np.ndarray]) -> Report:
 
 
 def baseline(s: Scenario, policy: str, missions: int = 1000, seed: int = 0) -> Report:
-    """Random play or the planner on ``missions`` missions drawn from ``seed``."""
+    """A yardstick (:data:`POLICIES`) on ``missions`` missions drawn from ``seed``."""
     if missions < 1:
         raise InputError(f"missions must be >= 1, got {missions}")
     m = sample_missions(s, missions, np.random.default_rng(seed))
+    return summarize(s, policy, policy_result(s, m, policy, np.random.default_rng([seed, 1])))
+
+
+#: every yardstick by name: random play, the planner, the proven optimum (small scenarios)
+#: and the proven lower bound (any scenario; see mission/optimum.py)
+POLICIES = ("random", "planner", "optimal", "bound")
+
+
+def policy_result(s: Scenario, m: Missions, policy: str, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """One yardstick on the missions ``m``, as :func:`run_missions` returns it."""
     if policy == "random":
-        fn = random_policy(np.random.default_rng([seed, 1]))
-    elif policy == "planner":
-        fn = planner_policy
-    else:
-        raise InputError(f"unknown baseline policy {policy!r}; choose random or planner")
-    return summarize(s, policy, run_missions(s, m, fn))
+        return run_missions(s, m, random_policy(rng))
+    if policy == "planner":
+        return run_missions(s, m, planner_policy)
+    if policy in ("optimal", "bound"):
+        return optimum.optimal_rollout(s, m) if policy == "optimal" else optimum.bound_result(s, m)
+    raise InputError(f"unknown baseline policy {policy!r}; choose one of {', '.join(POLICIES)}")
