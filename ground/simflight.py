@@ -19,12 +19,40 @@ from mission import Missions, Scenario, sample_missions
 from onboard.clock import SimClock as OnboardClock
 from onboard.link import Link
 from onboard.log import DecisionLog
+from onboard.fleetlink import FleetLink
 from onboard.loop import Agent, AgentConfig
 from sitl_bridge.clock import ManualClock
+from sitl_bridge.endpoints import FleetNetwork, UdpEndpoint, VehicleRouter
 from sitl_bridge.fleet import Fleet
 from sitl_bridge.memnet import MemoryNet
+from wire.tlog import TlogWriter
 
 FLEET_ADDRESS = ("127.0.0.1", 5760)  # in the memory network only; no real port is bound
+ROUTER_ADDRESS = ("127.0.0.1", 5761)
+HUB_ADDRESS = ("127.0.0.1", 5762)
+#: the Unix time a simulated flight's tlogs count from (a fixed instant: the same flight, the same files)
+SIM_EPOCH_UNIX = 1_767_225_600.0  # 2026-01-01 00:00 UTC
+
+
+class _SendTo:
+    """A memory socket that always sends to one address (a ``udpout:`` link on the memory network)."""
+
+    stream = False
+
+    def __init__(self, sock, dest) -> None:
+        self.sock, self.dest = sock, tuple(dest)
+
+    def sendto(self, data: bytes, _addr=None) -> int:
+        return self.sock.sendto(data, self.dest)
+
+    def recvfrom(self, n: int = 65535):
+        return self.sock.recvfrom(n)
+
+    def getsockname(self):
+        return self.sock.getsockname()
+
+    def close(self) -> None:
+        self.sock.close()
 
 
 def memory_link(net: MemoryNet, clock: ManualClock, drone: int, n: int, speed: float,
@@ -61,43 +89,102 @@ class SimFlight:
                  configs: list[AgentConfig] | None = None, fleet_scenario: Scenario | None = None,
                  missions: Missions | None = None, faults=None, signing_key: bytes | None = None,
                  dt: float = 0.05, speed: float = 1.0, seed: int = 0,
-                 listeners: list[tuple[str, int]] = (), **fleet_kw) -> None:
+                 listeners: list[tuple[str, int]] = (), links: str = "radio", tlogs: bool = False,
+                 **fleet_kw) -> None:
+        """``links``: "radio" = every companion on the fleet's one radio network (``--connect``);
+        "vehicle" = each companion on its own vehicle's endpoint plus the fleet network
+        (``--autopilot`` + ``--fleet``, sitl_bridge/endpoints.py). ``tlogs``: write drone{k}.tlog
+        and fleet.tlog into ``log_dir``."""
         if not runtimes and fleet_scenario is None:
             raise ValueError("a flight without agents needs fleet_scenario")
+        if links not in ("radio", "vehicle"):
+            raise ValueError(f"links must be 'radio' or 'vehicle', got {links!r}")
         fs = fleet_scenario or runtimes[0].scenario
         s = runtimes[0].scenario if runtimes else fs
         self.clock, self.net, self.dt = ManualClock(), MemoryNet(), dt
-        self.links = [memory_link(self.net, self.clock, k, s.n_drones, speed, signing_key) for k in range(len(runtimes))]
+        self.mode = links
+        self.missions = missions if missions is not None else sample_missions(fs, 1, seed)
+        self.tlogs = []
+        if links == "radio":
+            self.links = [memory_link(self.net, self.clock, k, s.n_drones, speed, signing_key)
+                          for k in range(len(runtimes))]
+        else:
+            if tlogs and log_dir is not None:
+                self.tlogs = [TlogWriter(Path(log_dir) / f"drone{k}.tlog", offset_s=SIM_EPOCH_UNIX)
+                              for k in range(len(runtimes))]
+            self.links = [self._vehicle_link(k, s, speed, signing_key) for k in range(len(runtimes))]
         # other receivers of everything the fleet sends (a ground station, a raw listener in a test)
         self.listeners = [self.net.endpoint(a) for a in listeners]
         self.log_paths = [None if log_dir is None else Path(log_dir) / f"drone{k}.jsonl" for k in range(len(runtimes))]
         self.logs = [DecisionLog(None if p is None else str(p)) for p in self.log_paths]
         configs = configs or [config or AgentConfig(max_steps=6)] * len(runtimes)
-        self.agents = [Agent(rt, k, self.links[k], self.logs[k], configs[k]) for k, rt in enumerate(runtimes)]
-        self.fleet = Fleet(fs, missions if missions is not None else sample_missions(fs, 1, seed), seed=seed,
-                           speed=speed, outs=[l.address for l in self.links] + [e.address for e in self.listeners],
+        self.fleet_links = [] if links == "radio" else [self._fleet_link(k, s) for k in range(len(runtimes))]
+        self.agents = [Agent(rt, k, self.links[k], self.logs[k], configs[k],
+                             fleet=self.fleet_links[k] if self.fleet_links else None) for k, rt in enumerate(runtimes)]
+        self.router = self.hub = None
+        outs = [l.address for l in self.links] if links == "radio" else [ROUTER_ADDRESS]
+        self.fleet = Fleet(fs, self.missions, seed=seed,
+                           speed=speed, outs=outs + [e.address for e in self.listeners],
                            faults=faults, signing_key=signing_key, **fleet_kw)
         self.fleet.start(source=self.clock, sock=self.net.endpoint(FLEET_ADDRESS))
+        if links == "vehicle":
+            self.fleet_tlog = None
+            if tlogs and log_dir is not None:
+                self.fleet_tlog = TlogWriter(Path(log_dir) / "fleet.tlog", offset_s=SIM_EPOCH_UNIX)
+            now = self.fleet.now
+            endpoints = [UdpEndpoint(to=self.links[k].address, sock=self.net.endpoint(("127.0.0.2", 6000 + k)))
+                         for k in range(fs.n_drones)]
+            self.router = VehicleRouter(FLEET_ADDRESS, endpoints, sock=self.net.endpoint(ROUTER_ADDRESS),
+                                        tlog=self.fleet_tlog, now=now)
+            self.hub = FleetNetwork(sock=self.net.endpoint(HUB_ADDRESS), tlog=self.fleet_tlog, now=now)
         self.summaries: list[dict | None] = [None] * len(self.agents)
         self.hooks: list = []  # called as hook(flight) once per step, before the agents run
 
+    def _vehicle_link(self, k: int, s: Scenario, speed: float, signing_key) -> Link:
+        """Drone k's companion on its own vehicle's endpoint (a udpin link on the memory network)."""
+        tlog = self.tlogs[k] if self.tlogs else None
+        link = Link(k, s.n_drones, "udpin:127.0.0.1:0", signing_key=signing_key,
+                    clock=OnboardClock(speed, source=self.clock), own_only=True, flag="--autopilot", tlog=tlog)
+        link.sock.close()
+        link.sock = self.net.endpoint(link.address)
+        return link
+
+    def _fleet_link(self, k: int, s: Scenario) -> FleetLink:
+        m = self.missions
+        fl = FleetLink(k, s, "udpout:127.0.0.1:9", self.links[k], m.task_xy[0], m.lengths[0],
+                       tlog=self.tlogs[k] if self.tlogs else None)
+        address = fl.sock.getsockname()
+        fl.sock.close()
+        fl.sock = _SendTo(self.net.endpoint(address), HUB_ADDRESS)
+        return fl
+
     def now(self) -> float:
         return self.fleet.now()
+
+    def _route(self) -> None:
+        if self.router is not None:
+            self.hub.pump()
+            self.router.pump()
 
     def step(self) -> None:
         """Advance the clock by dt; the fleet's pass, each agent's read and tick, the fleet again
         (so commands sent this instant are handled at this instant, as on a fast loopback)."""
         self.clock.advance(self.dt)
         self.fleet.pump()
+        self._route()
         for hook in self.hooks:
             hook(self)
         for k, agent in enumerate(self.agents):
             drain(self.links[k])
+            if self.fleet_links:
+                drain(self.fleet_links[k])
             if self.summaries[k] is None:
                 agent.tick()
                 if agent.finished:
                     self.summaries[k] = agent.finish()
+        self._route()
         self.fleet.pump()
+        self._route()
 
     def run_until(self, cond, sim_s: float) -> bool:
         """Step until ``cond()`` holds or ``sim_s`` more simulated seconds have passed."""
@@ -126,6 +213,10 @@ class SimFlight:
         for link, log in zip(self.links, self.logs):
             link.close()
             log.close()
+        for fl in self.fleet_links:
+            fl.close()
+        for w in self.tlogs + ([self.fleet_tlog] if getattr(self, "fleet_tlog", None) else []):
+            w.close()
         return truth
 
     def records(self) -> list[list[dict]]:

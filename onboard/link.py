@@ -1,7 +1,12 @@
 """The companion's MAVLink 2 link: one UDP socket, typed telemetry, optional signing.
 
 Contract: docs/mavlink.md, coded in wire/. The companion of drone k speaks as system k+1,
-component 191, listens on ``udpin:HOST:PORT`` and hears every vehicle of the fleet.
+component 191. Two ways to use it (docs/onboard.md, "Links"):
+* the fleet's one radio network (``--connect udpin:HOST:PORT``): it hears every vehicle and
+  their task board;
+* its own flight controller only (``--autopilot URL``, ``own_only=True``): any address kind
+  (``onboard/transport.py``), only a stock ArduCopter's messages; the peers and the task
+  progress then come from the fleet network (``onboard/fleetlink.py``).
 Datagrams are split into frames and signatures checked by ``wire.framing.FrameReader``
 (every bad byte or frame counted by reason in ``Link.stats``); this module turns the
 frames into typed telemetry and the task board, and sends.
@@ -19,12 +24,13 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from mission.errors import InputError
 from wire.address import Kind, free_udp_port, parse_address  # noqa: F401  (free_udp_port: onboard/fly.py)
-from wire.framing import FrameReader
+from wire.framing import FrameReader, StreamReader
 from wire.ids import COMPANION_COMPONENT, MAX_VEHICLES, POSITION_ONLY_MASK, VEHICLE_COMPONENT, sysid_of
 from wire.signing import load_key, sign_outgoing
 from wire.taskboard import TaskBoard, message_name
 
 from .clock import SimClock
+from .transport import open_transport
 
 
 def parse_url(url: str) -> tuple[str, int]:
@@ -49,6 +55,9 @@ class VehicleTelemetry:
     battery_remaining_pct: int = -1
     battery_at: float | None = None
     landed_state: int = 0  # MAV_LANDED_STATE_UNDEFINED until EXTENDED_SYS_STATE arrives
+    position_ms: int = -1  # the vehicle's time_boot_ms of the position (the fleet network relays it)
+    image_count: int = -1  # CAMERA_CAPTURE_STATUS: task units its payload completed
+    image_ms: int = -1
 
     def age(self, now: float, what: str) -> float:
         t = getattr(self, f"{what}_at")
@@ -66,21 +75,27 @@ class Link:
     """The companion's end of the fleet's radio network (one UDP socket on loopback)."""
 
     def __init__(self, drone: int, n_vehicles: int, url: str, signing_key: bytes | None = None,
-                 clock: SimClock | None = None, link_id: int | None = None):
+                 clock: SimClock | None = None, link_id: int | None = None, own_only: bool = False,
+                 flag: str = "--connect", tlog=None):
         if not 0 <= drone < n_vehicles <= MAX_VEHICLES:
             raise InputError(f"drone {drone} is not one of the {n_vehicles} vehicles")
         self.drone, self.sysid, self.n_vehicles = drone, sysid_of(drone), n_vehicles
         self.clock = clock or SimClock()
-        host, port = parse_url(url)
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind((host, port))
-        self.sock.setblocking(False)
+        self.own_only, self.url, self.tlog = own_only, url, tlog
+        if own_only:  # any kind of address: serial, TCP, UDP either way
+            self.sock = open_transport(url, flag)
+        else:
+            host, port = parse_url(url)
+            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.sock.bind((host, port))
+            self.sock.setblocking(False)
         self.address = self.sock.getsockname()
         self.peer: tuple[str, int] | None = None  # where our vehicle's valid frames come from
         self.mav = mavlink2.MAVLink(None, srcSystem=self.sysid, srcComponent=COMPANION_COMPONENT)
         self._key = load_key(signing_key) if signing_key is not None else None
         self.stats: Counter = Counter()
         self.reader = FrameReader(self._key, stats=self.stats)
+        self.stream = StreamReader(self.reader) if getattr(self.sock, "stream", False) else None
         if self._key is not None:
             sign_outgoing(self.mav, self._key, self.sysid if link_id is None else link_id)
         self.vehicles = {sysid_of(i): VehicleTelemetry(sysid_of(i)) for i in range(n_vehicles)}
@@ -122,18 +137,21 @@ class Link:
         """Parse one datagram; every bad byte or frame is counted and dropped. Returns frames accepted."""
         now_wall = time.monotonic()
         accepted = 0
-        for frame in self.reader.read(data, self.mav.signing.timestamp):
+        frames = (self.stream or self.reader).read(data, self.mav.signing.timestamp)
+        for frame in frames:
             if self._key is not None:  # our signing clock never runs behind what we verified
                 self.mav.signing.timestamp = max(self.mav.signing.timestamp, self.reader.checker.newest)
             if self._accept(frame.msg, addr, now_wall):
                 accepted += 1
+            if self.tlog is not None:
+                self.tlog.write(frame.raw, self.clock.now(now_wall))
         return accepted
 
     def _accept(self, msg, addr, now_wall: float) -> bool:
         """Route a decoded frame into typed telemetry; values that cannot be true are dropped."""
         src, comp = msg.get_srcSystem(), msg.get_srcComponent()
         v = self.vehicles.get(src)
-        if v is None or comp != VEHICLE_COMPONENT:
+        if v is None or comp != VEHICLE_COMPONENT or (self.own_only and src != self.sysid):
             self.stats["foreign"] += 1  # other companions, ground stations, or spoofed ids
             return False
         kind = msg.get_type()
@@ -161,7 +179,7 @@ class Link:
                 self.peer = addr
         elif kind == "LOCAL_POSITION_NED":
             v.north, v.east, v.down = msg.x, msg.y, msg.z
-            v.position_at = now
+            v.position_at, v.position_ms = now, int(msg.time_boot_ms)
         elif kind == "BATTERY_STATUS":
             if msg.energy_consumed < 0:
                 self.stats["invalid_values"] += 1  # -1 = "not provided": no battery units without it
@@ -172,7 +190,16 @@ class Link:
         elif kind == "EXTENDED_SYS_STATE":
             v.landed_state = int(msg.landed_state)
         elif kind == "NAMED_VALUE_INT":
+            if self.own_only:  # no stock autopilot sends a task board; the fleet network carries progress
+                self.stats["ignored_named_values"] += 1
+                return False
             return self._task_value(msg, now)
+        elif kind == "CAMERA_CAPTURE_STATUS":
+            count = getattr(msg, "image_count", 0)
+            if not 0 <= count <= 1_000_000 or src != self.sysid or count < v.image_count:
+                self.stats["invalid_values"] += 1  # a count never falls
+                return False
+            v.image_count, v.image_ms = int(count), int(msg.time_boot_ms)
         elif kind == "COMMAND_ACK":
             if src != self.sysid:
                 return False
@@ -193,7 +220,7 @@ class Link:
         return [a for a in self.acks if a.command == command and a.at >= since]
 
     # ------------------------------------------------------------------ send
-    def send(self, msg) -> bool:
+    def send(self, msg, at: float | None = None) -> bool:
         """Pack and send one message to our vehicle's address (nothing is sent before we heard it)."""
         if self.peer is None:
             self.stats["tx_no_peer"] += 1
@@ -202,11 +229,23 @@ class Link:
         self.mav.seq = (self.mav.seq + 1) % 256
         try:
             self.sock.sendto(buf, self.peer)
-        except OSError:
+        except OSError:  # BlockingIOError included: a full serial or TCP buffer drops, as a radio does
             self.stats["tx_errors"] += 1
             return False
+        if self.tlog is not None:
+            self.tlog.write(buf, self.clock.now() if at is None else at)
         self.stats[f"tx_{msg.get_type().lower()}"] += 1
         return True
+
+    def statustext(self, severity: int, text: str) -> bool:
+        """A line for the operator (MAV_SEVERITY_*), at most 50 characters as the message holds."""
+        return self.send(self.mav.statustext_encode(severity, text[:50].encode()))
+
+    def named_float(self, name: str, value: float, at: float) -> bool:
+        """NAMED_VALUE_FLOAT stamped with the decision's simulated time ``at`` (the tlog too: replay
+        takes the decision's instant from it)."""
+        return self.send(self.mav.named_value_float_encode(int(at * 1000) & 0xFFFFFFFF, name.encode(), float(value)),
+                         at=at)
 
     def sim_ms(self) -> int:
         return max(0, int(self.clock.now() * 1000)) & 0xFFFFFFFF

@@ -37,6 +37,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 from mission import Action
 from mission.encoder import encode
 
+from wire.fleetnet import ACTION_NAME, HOLD_ACTION, PARK_ACTION, RESERVE_NAME
+
 from .link import Link
 from .log import DecisionLog
 from .shield import Shield, Verdict
@@ -79,17 +81,27 @@ class AgentConfig:
     connect_timeout_wall_s: float = 30.0  # no fleet heard within this many wall seconds -> give up
 
 
+S = mavlink2
+#: STATUSTEXT severity of each phase entered (docs/onboard.md, "What the operator sees")
+PHASE_SEVERITY = {"connect": S.MAV_SEVERITY_INFO, "takeoff": S.MAV_SEVERITY_NOTICE, "wait_start": S.MAV_SEVERITY_INFO,
+                  "mission": S.MAV_SEVERITY_NOTICE, "failsafe": S.MAV_SEVERITY_CRITICAL,
+                  "return": S.MAV_SEVERITY_NOTICE, "done": S.MAV_SEVERITY_INFO, "aborted": S.MAV_SEVERITY_ERROR}
+
+
 class Agent:
     def __init__(self, runtime, drone: int, link: Link, log: DecisionLog | None = None,
-                 config: AgentConfig | None = None):
+                 config: AgentConfig | None = None, fleet=None):
+        """``fleet``: an ``onboard.fleetlink.FleetLink`` when ``link`` is the own flight controller
+        only (the peers and the task progress then come over the fleet network)."""
         self.rt, self.s, self.drone, self.link = runtime, runtime.scenario, drone, link
+        self.fleet = fleet
         self.cfg = cfg = config or AgentConfig()
         self.log = log or DecisionLog(None)
         self.dt = self.s.step_seconds
         self.max_steps = cfg.max_steps or self.s.max_steps
         self.hold_s = self.dt if cfg.hold_s is None else cfg.hold_s
         self.world = WorldModel(self.s, drone, cfg.stale_periods * cfg.position_period_s,
-                                cfg.stale_periods * cfg.battery_period_s)
+                                cfg.stale_periods * cfg.battery_period_s, peers_may_age=fleet is not None)
         self.shield = Shield(self.s, cfg.margin)
         self.vehicle = Vehicle(link, self.s, cfg.retry_s)
         self.phase = Phase.CONNECT
@@ -124,11 +136,30 @@ class Agent:
                 if self.stop_requested:
                     self._end(Phase.ABORTED, f"stopped ({self.stop_requested})")
                     break
-                self.link.poll(timeout=self._wait_s())
+                if self.fleet is None:
+                    self.link.poll(timeout=self._wait_s())
+                else:
+                    self._poll_both(self._wait_s())
                 self.tick()
         finally:
             summary = self.finish()
         return summary
+
+    def _poll_both(self, timeout: float) -> None:
+        import select
+
+        try:
+            ready, _, _ = select.select([self.link.sock, self.fleet.sock], [], [], timeout)
+        except (OSError, ValueError):
+            return
+        if self.link.sock in ready:
+            self.link.poll()
+        if self.fleet.sock in ready:
+            self.fleet.poll()
+
+    def say(self, severity: int, text: str) -> None:
+        """A STATUSTEXT for the operator (over the vehicle link, so a ground station behind it sees it)."""
+        self.link.statustext(severity, f"c{self.drone}: {text}")
 
     def finish(self) -> dict:
         """The summary, also written as the log's last line (call once, when the loop ends)."""
@@ -150,6 +181,11 @@ class Agent:
         if self.link.clock.synced and now >= self._next_heartbeat:
             self.link.heartbeat()
             self._next_heartbeat = now + 1.0
+        if self.fleet is not None and self.link.clock.synced:
+            note = self.fleet.tick(now)
+            if note is not None:
+                self.log.write({"t": round(now, 3), "note": note})
+                self.say(S.MAV_SEVERITY_WARNING if "silent" in note else S.MAV_SEVERITY_INFO, note)
         try:
             getattr(self, f"_tick_{self.phase.value}")(now)
         except BundleMismatch as exc:
@@ -162,6 +198,7 @@ class Agent:
     def _enter(self, phase: Phase, reason: str, now: float) -> None:
         self.phase, self.reason, self._phase_since = phase, reason, now
         self.log.write({"t": round(now, 3), "phase": phase.value, "reason": reason})
+        self.say(PHASE_SEVERITY[phase.value], f"{phase.value}: {reason}")
 
     def _end(self, phase: Phase, reason: str) -> None:
         self._enter(phase, reason, self.link.clock.now())
@@ -186,27 +223,41 @@ class Agent:
         if link.own.armed and -link.own.down > 0.5 * self.s.altitude_m:
             self._enter(Phase.WAIT_START, "already airborne", now)
         else:
-            self._queue = ["streams", "guided", "arm", "takeoff"]
+            self._queue = self._stream_requests() + ["guided", "arm", "takeoff"]
             self._enter(Phase.TAKEOFF, "fleet heard", now)
+
+    def _stream_requests(self) -> list:
+        """The message rates this companion asks of its vehicle (MAV_CMD_SET_MESSAGE_INTERVAL), as
+        ArduPilot expects of a companion rather than relying on SRn_ stream defaults."""
+        M = mavlink2
+        rates = [(M.MAVLINK_MSG_ID_HEARTBEAT, self.cfg.heartbeat_hz)]
+        if self.fleet is not None:  # our own vehicle only: everything the world model reads of it
+            rates += [(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1.0 / self.cfg.position_period_s),
+                      (M.MAVLINK_MSG_ID_BATTERY_STATUS, 1.0 / self.cfg.battery_period_s),
+                      (M.MAVLINK_MSG_ID_SYSTEM_TIME, 1.0), (M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 1.0),
+                      (M.MAVLINK_MSG_ID_CAMERA_CAPTURE_STATUS, 1.0 / self.cfg.position_period_s)]
+        return [("rate", mid, hz) for mid, hz in rates]
 
     def _tick_takeoff(self, now: float) -> None:
         if now - self._phase_since > self.cfg.takeoff_timeout_s:
             return self._abort_or_return("takeoff timed out", now)
         if self._queue:
             if self._pending is None:
-                make = {"streams": lambda: self.vehicle.message_interval(mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
-                                                                          self.cfg.heartbeat_hz),
-                        "guided": lambda: self.vehicle.set_mode(CopterMode.GUIDED),
-                        "arm": self.vehicle.arm, "takeoff": self.vehicle.takeoff}[self._queue[0]]
-                self._pending = make()
+                item = self._queue[0]
+                if isinstance(item, tuple):  # ("rate", message id, Hz)
+                    self._pending = self.vehicle.message_interval(item[1], item[2])
+                else:
+                    make = {"guided": lambda: self.vehicle.set_mode(CopterMode.GUIDED),
+                            "arm": self.vehicle.arm, "takeoff": self.vehicle.takeoff}[item]
+                    self._pending = make()
             status = self._pending.tick(now)
             if status == "acked":
                 self._queue.pop(0)
                 self._pending = None
-            elif status in ("rejected", "gave_up") and self._queue[0] == "streams":
-                self._queue.pop(0)  # not fatal: the contract's 1 Hz heartbeat still works
+            elif status in ("rejected", "gave_up") and isinstance(self._queue[0], tuple):
+                item = self._queue.pop(0)  # not fatal: the default streams still work (a stock rate or 1 Hz)
                 self._pending = None
-                self.log.write({"t": round(now, 3), "note": f"heartbeat rate request {status}"})
+                self.log.write({"t": round(now, 3), "note": f"rate request for message {item[1]} {status}"})
             elif status in ("rejected", "gave_up"):
                 own = self.link.own
                 climbing = own.landed_state in (mavlink2.MAV_LANDED_STATE_TAKEOFF, mavlink2.MAV_LANDED_STATE_IN_AIR)
@@ -284,6 +335,8 @@ class Agent:
             record.update(q=None, chosen=None, executed=int(Action.HOVER), reason=f"hold: {state.problem}",
                           latency_ms=round((time.perf_counter() - t0) * 1e3, 4))
             self.log.write(record)
+            self._tell(state, HOLD_ACTION, now)
+            self.say(S.MAV_SEVERITY_WARNING, f"hold: {state.problem}")
             if self.stale_run >= self.cfg.stale_return_steps:
                 self._failsafe(f"telemetry unfit for {self.stale_run} steps", now)
             return
@@ -303,18 +356,32 @@ class Agent:
             record.update(q=np.round(q, 5).tolist(), chosen=chosen, executed=int(Action.HOVER),
                           reason="park: battery at the landing reserve at the base")
             self.log.write(record)
+            self._tell(state, PARK_ACTION, now)
             return self._enter_return("parked: battery at the landing reserve", now)
         self.vehicle.apply(state.pos[k], executed, now)
         self.world.commit(state, executed)
+        if self.fleet is not None:
+            self.fleet.progress.decided(state.pos[k], executed, now)
+        self._tell(state, executed, now)
         self._last_state = state
         self.counts["decisions"] += 1
         if verdict is Verdict.RESERVE:
             self.counts["vetoes"] += 1
+            self.say(S.MAV_SEVERITY_WARNING, f"shield veto: {Action(chosen).name} -> {Action(executed).name}")
         elif verdict is Verdict.CLIPPED:
             self.counts["clipped"] += 1
         record.update(q=np.round(q, 5).tolist(), chosen=chosen, executed=executed, reason=verdict.value,
                       latency_ms=round((time.perf_counter() - t0) * 1e3, 4))
         self.log.write(record)
+
+    def _tell(self, state: WorldState, action: int, now: float) -> None:
+        """Once per decision, NAMED_VALUE_FLOAT to the operator: the action (HOLD_ACTION, PARK_ACTION
+        for a hold or a park) and the battery units above the return reserve. The tlog keeps them
+        stamped with the decision's instant, which is where ground/replay.py rebuilds it."""
+        x, y = (int(c) for c in state.pos[self.drone])
+        reserve = float(state.battery[self.drone] - self.s.return_energy_table[x * self.s.grid_size + y])
+        self.link.named_float(ACTION_NAME, action, now)
+        self.link.named_float(RESERVE_NAME, round(reserve, 3), now)
 
     # ------------------------------------------------------------------ failsafe and return
     def _failsafe(self, reason: str, now: float) -> None:

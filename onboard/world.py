@@ -27,6 +27,11 @@ from mission.grid import MOVE_FOR
 from .link import Link
 
 
+#: ages are compared with this much slack, so a replay from a tlog (its microsecond stamps,
+#: ground/replay.py) judges an age that sits exactly on a limit as the flight did
+AGE_TOLERANCE_S = 1e-5
+
+
 class BundleMismatch(Exception):
     """The fleet's mission does not fit the scenario the bundle was trained for."""
 
@@ -57,8 +62,12 @@ class WorldState:
 
 
 class WorldModel:
-    def __init__(self, scenario: Scenario, drone: int, stale_position_s: float, stale_battery_s: float):
-        self.s, self.drone = scenario, drone
+    def __init__(self, scenario: Scenario, drone: int, stale_position_s: float, stale_battery_s: float,
+                 peers_may_age: bool = False):
+        """``peers_may_age``: the peers come over the fleet network, and when it falls silent the
+        last knowledge of them stands (the shield still decides): only the own vehicle's data
+        must be fresh (docs/onboard.md, "Links")."""
+        self.s, self.drone, self.peers_may_age = scenario, drone, peers_may_age
         self.stale_position_s, self.stale_battery_s = float(stale_position_s), float(stale_battery_s)
         K = scenario.n_drones
         self._prev_pos: np.ndarray | None = None
@@ -111,12 +120,14 @@ class WorldModel:
         for k in range(self.s.n_drones):
             if not heard[k]:
                 return f"drone {k}: no telemetry yet"
-            if p_age[k] > self.stale_position_s:
-                return f"drone {k}: position {p_age[k]:.2f} s old"
-            if b_age[k] > self.stale_battery_s:
-                return f"drone {k}: battery {b_age[k]:.2f} s old"
             if not inside[k]:
                 return f"drone {k}: position outside the grid"
+            if self.peers_may_age and k != self.drone:
+                continue
+            if p_age[k] > self.stale_position_s + AGE_TOLERANCE_S:
+                return f"drone {k}: position {p_age[k]:.2f} s old"
+            if b_age[k] > self.stale_battery_s + AGE_TOLERANCE_S:
+                return f"drone {k}: battery {b_age[k]:.2f} s old"
         return None
 
     def _infer_last(self, pos: np.ndarray, task_xy: np.ndarray, remaining: np.ndarray) -> np.ndarray:

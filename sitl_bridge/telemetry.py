@@ -34,6 +34,10 @@ DEFAULT_RATES_HZ = {
 }
 PROGRESS_HZ = 1.0
 PROGRESS_ID = M.MAVLINK_MSG_ID_NAMED_VALUE_INT
+#: CAMERA_CAPTURE_STATUS: not streamed unless asked for (SET_MESSAGE_INTERVAL), as ArduPilot;
+#: its image_count is the task units this vehicle's payload completed (docs/mavlink.md), also
+#: sent at once when it changes while streamed
+CAPTURE_ID = M.MAVLINK_MSG_ID_CAMERA_CAPTURE_STATUS
 
 
 class Telemetry:
@@ -46,6 +50,8 @@ class Telemetry:
         rates.update(rates_hz or {})
         self.interval = {mid: (1.0 / hz if hz > 0 else None) for mid, hz in rates.items()}
         self.interval[PROGRESS_ID] = 1.0 / PROGRESS_HZ
+        self.interval.setdefault(CAPTURE_ID, None)
+        self.images_sent = 0
         self.next_due = {mid: 0.0 for mid in self.interval}
         self.progress_version = -1
         self.home_lat, self.home_lon = (float(x) for x in home_latlon(self.s))
@@ -60,6 +66,7 @@ class Telemetry:
             M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self.extended_sys_state,
             M.MAVLINK_MSG_ID_HOME_POSITION: self.home_position,
             M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.autopilot_version,
+            CAPTURE_ID: self.capture_status,
         }
 
     # ------------------------------------------------------------------ schedule
@@ -94,6 +101,8 @@ class Telemetry:
                 out.append(self.builders[mid](now))
         if self.world.version != self.progress_version:  # a task changed: tell everyone at once
             out.extend(self.progress(now))
+        if self.interval[CAPTURE_ID] is not None and self.v.stats.units_done != self.images_sent:
+            out.append(self.capture_status(now))
         while self.v.texts:
             sev, text = self.v.texts.pop(0)
             out.append(M.MAVLink_statustext_message(sev, text.encode()))
@@ -187,6 +196,11 @@ class Telemetry:
         zeros8 = [0] * 8
         return M.MAVLink_autopilot_version_message(CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, zeros8, zeros8, zeros8,
                                                    0x1209, 0x5740, 0x4D4F444E0000 + self.v.sysid, [0] * 18)
+
+    def capture_status(self, now: float):
+        self.images_sent = self.v.stats.units_done
+        return M.MAVLink_camera_capture_status_message(self._ms(now), 1 if self.v.capturing else 0, 0, 0.0, 0, 0.0,
+                                                       self.v.stats.units_done)
 
     def progress(self, now: float) -> list:
         """NAMED_VALUE_INT task progress: TASKS, then T{j}_CELL and T{j}_REM for every task."""

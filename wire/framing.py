@@ -119,3 +119,77 @@ def pack_datagrams(packets: list[bytes], max_bytes: int = MAX_DATAGRAM) -> list[
     if cur:
         datagrams.append(b"".join(cur))
     return datagrams
+
+
+def frame_length(data, i: int) -> int | None:
+    """The length of the MAVLink frame whose magic byte is ``data[i]``, from its header alone
+    (no CRC check), or None if no whole header starts there. Routers use it to split."""
+    n = len(data)
+    if data[i] == MAGIC_V2 and n - i >= HEADER_LEN_V2:
+        signed = data[i + 2] & mavlink.MAVLINK_IFLAG_SIGNED
+        return HEADER_LEN_V2 + data[i + 1] + CRC_LEN + (SIGNATURE_LEN if signed else 0)
+    if data[i] == MAGIC_V1 and n - i >= HEADER_LEN_V1:
+        return HEADER_LEN_V1 + data[i + 1] + CRC_LEN
+    return None
+
+
+def frame_route(raw) -> tuple[int, int, int]:
+    """(source system, source component, message id) of one whole frame, from its header."""
+    if raw[0] == MAGIC_V2:
+        return raw[5], raw[6], raw[7] | raw[8] << 8 | raw[9] << 16
+    return raw[3], raw[4], raw[5]
+
+
+def split_frames(data: bytes) -> list[bytes]:
+    """The whole frames of one datagram by their headers (bytes that start none are skipped);
+    what a router does before it forwards frames one by one, without decoding them."""
+    out, i, n = [], 0, len(data)
+    while i < n:
+        flen = frame_length(data, i)
+        if flen is None or i + flen > n:
+            i += 1
+            continue
+        out.append(bytes(data[i:i + flen]))
+        i += flen
+    return out
+
+
+class StreamReader:
+    """Frames out of a byte stream (serial, TCP): unlike a datagram, a frame may arrive in
+    pieces, so the incomplete tail waits for the next read. Whole frames go through the
+    ``FrameReader`` (same checks, same counters); a frame that fails its CRC resynchronises
+    on the next byte, as a serial parser must. The buffer is bounded: a stream of garbage
+    is counted, never stored."""
+
+    MAX_BUFFER = 4096
+
+    def __init__(self, reader: FrameReader) -> None:
+        self.reader, self.stats = reader, reader.stats
+        self._buf = bytearray()
+
+    def read(self, data: bytes, own_timestamp: int = 0) -> list[Frame]:
+        buf = self._buf
+        buf += data
+        out: list[Frame] = []
+        i, n = 0, len(buf)
+        while i < n:
+            if buf[i] not in (MAGIC_V1, MAGIC_V2):
+                self.stats["garbage_bytes"] += 1
+                i += 1
+                continue
+            flen = frame_length(buf, i)
+            if flen is None or i + flen > n:
+                break  # wait for the rest
+            before = self.stats["bad_crc"] + self.stats["garbage_bytes"]
+            frames = self.reader.read(bytes(buf[i:i + flen]), own_timestamp)
+            self.stats["datagrams"] -= 1  # a stream has no datagrams
+            if not frames and self.stats["bad_crc"] + self.stats["garbage_bytes"] > before:
+                i += 1  # not a frame after all: resynchronise
+                continue
+            out.extend(frames)
+            i += flen
+        del buf[:i]
+        if len(buf) > self.MAX_BUFFER:
+            self.stats["garbage_bytes"] += len(buf)
+            buf.clear()
+        return out

@@ -1,0 +1,252 @@
+"""The fleet network: what a companion shares with its peers and hears from them
+(docs/mavlink.md, "The fleet network"; the message set is ``wire/fleetnet.py``).
+
+A companion flying with only its own flight controller (``--autopilot``) still needs what the
+policy knows of every peer: its cell, its battery units and the task progress. Over the fleet
+network (``--fleet URL``: UDP broadcast on a mesh radio, a router, or ``modn sitl``'s fleet
+endpoint) every companion relays its vehicle's LOCAL_POSITION_NED and BATTERY_STATUS and
+sends its running totals of task units done (NAMED_VALUE_INT ``D{j}``). The task list is the
+mission file's; remaining units = length - every drone's total.
+
+The own totals come from the vehicle's CAMERA_CAPTURE_STATUS ``image_count`` (the units its
+payload completed, asked for with SET_MESSAGE_INTERVAL): each rise is credited to the task the
+companion was capturing at when the vehicle stamped it.
+
+Peers' data are filled into the autopilot link's per-vehicle telemetry, so the world model
+reads one table whichever way they came. When the fleet network falls silent the last
+knowledge of the peers stands (the loop says so once; the shield's reserve rule still
+decides, docs/onboard.md). Frames from a drone id outside the scenario, from another kind of
+component, or with values no scenario allows are counted and dropped.
+"""
+from __future__ import annotations
+
+import math
+import select
+import time
+from collections import Counter
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from mission import Action, Scenario
+from wire.fleetnet import DONE_HZ, encode_done, task_of
+from wire.framing import FrameReader, StreamReader
+from wire.ids import COMPANION_COMPONENT, sysid_of
+from wire.taskboard import message_name
+
+from .link import Link
+from .transport import open_transport
+
+#: peers unheard this long (simulated s) -> the fleet network is called silent
+SILENT_S = 3.0
+
+
+class MissionBoard:
+    """The task board's shape (``wire.taskboard.TaskBoard``: count, cells, remaining, complete())
+    built from the mission file and every drone's totals, so the world model reads it unchanged."""
+
+    def __init__(self, s: Scenario, task_xy: np.ndarray, lengths: np.ndarray) -> None:
+        self.count = int(len(lengths))
+        self.cells = {j: int(x) * s.grid_size + int(y) for j, (x, y) in enumerate(task_xy)}
+        self.lengths = [int(v) for v in lengths]
+        self.done = np.zeros((s.n_drones, self.count), np.int64)  # per drone, per task: units completed
+        self.updated_at: float | None = None
+
+    def complete(self) -> bool:
+        return True
+
+    @property
+    def remaining(self) -> dict[int, int]:
+        total = self.done.sum(axis=0)
+        return {j: max(0, self.lengths[j] - int(total[j])) for j in range(self.count)}
+
+
+class OwnProgress:
+    """Task units the own vehicle completed, per task, from its image count and our captures."""
+
+    def __init__(self, s: Scenario, task_xy: np.ndarray) -> None:
+        self.task_of_cell = {(int(x), int(y)): j for j, (x, y) in enumerate(task_xy)}
+        self.sessions: list[tuple[float, int | None]] = []  # (start, task or None = not capturing)
+        self.counted = 0
+        self.unattributed = 0
+
+    def decided(self, pos, executed: int, now: float) -> None:
+        task = self.task_of_cell.get((int(pos[0]), int(pos[1]))) if executed == Action.EXECUTE else None
+        if not self.sessions or self.sessions[-1][1] != task:
+            self.sessions.append((now, task))
+            del self.sessions[:-64]
+
+    def update(self, image_count: int, stamp_s: float, done_row: np.ndarray) -> bool:
+        """Credit a rise of the count to the task captured at ``stamp_s``; True if something changed."""
+        if image_count <= self.counted:
+            return False
+        if not self.sessions:  # before our first decision: what the payload did before is not this mission's
+            self.counted = image_count
+            return False
+        rise, self.counted = image_count - self.counted, image_count
+        task = None
+        for start, t in reversed(self.sessions):
+            if start <= stamp_s + 1e-6:
+                task = t
+                break
+        if task is None:
+            self.unattributed += rise
+            return False
+        done_row[task] += rise
+        return True
+
+
+class FleetLink:
+    """One companion's end of the fleet network."""
+
+    def __init__(self, drone: int, s: Scenario, url: str, autopilot: Link, task_xy, lengths, tlog=None) -> None:
+        self.drone, self.s, self.sysid = drone, s, sysid_of(drone)
+        self.autopilot, self.clock, self.tlog = autopilot, autopilot.clock, tlog
+        self.sock = open_transport(url, "--fleet", reply_all=True)
+        self.stats: Counter = Counter()
+        self.reader = FrameReader(None, stats=self.stats)
+        self.stream = StreamReader(self.reader) if self.sock.stream else None
+        self.mav = mavlink2.MAVLink(None, srcSystem=self.sysid, srcComponent=COMPANION_COMPONENT)
+        task_xy, lengths = np.asarray(task_xy, np.int64), np.asarray(lengths, np.int64)
+        self.board = MissionBoard(s, task_xy, lengths)
+        autopilot.tasks = self.board  # the world model reads the board from the link, as before
+        self.progress = OwnProgress(s, task_xy)
+        self.heard_at: dict[int, float] = {}
+        self.silent = False
+        self._sent_position_ms = -1
+        self._sent_battery_at: float | None = None
+        self._next_done = 0.0
+        self._next_beat = 0.0
+        self._done_sent: list[int] | None = None
+        self.unknown_drones: set[int] = set()
+
+    def close(self) -> None:
+        self.sock.close()
+
+    # ------------------------------------------------------------------ receive
+    def poll(self, timeout: float = 0.0) -> int:
+        accepted = 0
+        try:
+            ready, _, _ = select.select([self.sock], [], [], max(timeout, 0.0))
+        except (OSError, ValueError):
+            return 0
+        if not ready:
+            return 0
+        for _ in range(256):
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                self.stats["socket_errors"] += 1
+                continue
+            accepted += self.feed(data, addr)
+        return accepted
+
+    def feed(self, data: bytes, addr=None) -> int:
+        now = self.clock.now(time.monotonic())
+        accepted = 0
+        for frame in (self.stream or self.reader).read(data):
+            if self._accept(frame.msg, now):
+                accepted += 1
+            if self.tlog is not None:
+                self.tlog.write(frame.raw, now)
+        return accepted
+
+    def _accept(self, msg, now: float) -> bool:
+        src, comp = msg.get_srcSystem(), msg.get_srcComponent()
+        if comp != COMPANION_COMPONENT or src == self.sysid:
+            self.stats["foreign"] += 1  # our own echo, a ground station, a vehicle
+            return False
+        if not 1 <= src <= self.s.n_drones:
+            self.stats["unknown_drone"] += 1  # a drone id outside the scenario: never part of the state
+            self.unknown_drones.add(src)
+            return False
+        v = self.autopilot.vehicles[src]
+        kind = msg.get_type()
+        if kind == "HEARTBEAT":
+            pass
+        elif kind == "LOCAL_POSITION_NED":
+            if not all(math.isfinite(c) and abs(c) < 1e5 for c in (msg.x, msg.y, msg.z)):
+                self.stats["invalid_values"] += 1
+                return False
+            if msg.time_boot_ms < v.position_ms:
+                self.stats["stale_values"] += 1  # an older position arriving late never overwrites a newer one
+                return False
+            v.north, v.east, v.down = msg.x, msg.y, msg.z
+            v.position_at, v.position_ms = now, int(msg.time_boot_ms)
+        elif kind == "BATTERY_STATUS":
+            if not 0 <= msg.energy_consumed <= 10_000_000:
+                self.stats["invalid_values"] += 1
+                return False
+            v.energy_consumed_hj = int(msg.energy_consumed)
+            v.battery_remaining_pct = int(msg.battery_remaining)
+            v.battery_at = now
+        elif kind == "NAMED_VALUE_INT":
+            j = task_of(message_name(msg))
+            if j is None or j >= self.board.count or not 0 <= msg.value <= self.board.lengths[j]:
+                self.stats["invalid_values"] += 1
+                return False
+            row = self.board.done[src - 1]
+            row[j] = max(row[j], int(msg.value))  # a running total: it never falls
+            self.board.updated_at = now
+        else:
+            self.stats["ignored"] += 1
+            return False
+        self.heard_at[src] = now
+        self.stats[f"rx_{kind.lower()}"] += 1
+        return True
+
+    # ------------------------------------------------------------------ send
+    def _send(self, msg, now: float) -> None:
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        try:
+            self.sock.sendto(buf)
+        except OSError:
+            self.stats["tx_errors"] += 1
+            return
+        if self.tlog is not None:
+            self.tlog.write(buf, now)
+        self.stats[f"tx_{msg.get_type().lower()}"] += 1
+
+    def tick(self, now: float) -> str | None:
+        """Share what is new of the own drone; returns a line for the operator when the fleet
+        network falls silent or comes back."""
+        own = self.autopilot.own
+        row = self.board.done[self.drone]
+        changed = False
+        if own.image_count >= 0:
+            changed = self.progress.update(own.image_count, own.image_ms / 1000.0, row)
+        if now >= self._next_beat:
+            self._next_beat = now + 1.0
+            self._send(self.mav.heartbeat_encode(mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID,
+                                                 0, 0, mavlink2.MAV_STATE_ACTIVE), now)
+        if own.position_at is not None and own.position_ms != self._sent_position_ms:
+            self._sent_position_ms = own.position_ms
+            self._send(self.mav.local_position_ned_encode(own.position_ms & 0xFFFFFFFF, own.north, own.east, own.down,
+                                                          0, 0, 0), now)
+        if own.battery_at is not None and own.battery_at != self._sent_battery_at:
+            self._sent_battery_at = own.battery_at
+            self._send(mavlink2.MAVLink_battery_status_message(
+                0, mavlink2.MAV_BATTERY_FUNCTION_ALL, mavlink2.MAV_BATTERY_TYPE_LIPO, 32767, [65535] * 10, -1, -1,
+                own.energy_consumed_hj, own.battery_remaining_pct, 0, 0, [0] * 4, 0, 0), now)
+        totals = row.tolist()
+        if changed or now >= self._next_done or totals != self._done_sent:
+            self._next_done = now + 1.0 / DONE_HZ
+            self._done_sent = totals
+            for m in encode_done(int(now * 1000), totals):
+                self._send(m, now)
+        return self._silence(now)
+
+    def _silence(self, now: float) -> str | None:
+        peers = [k + 1 for k in range(self.s.n_drones) if k != self.drone]
+        if not peers:
+            return None
+        newest = max((self.heard_at.get(p, -math.inf) for p in peers), default=-math.inf)
+        silent = now - newest > SILENT_S and newest > -math.inf
+        if silent != self.silent:
+            self.silent = silent
+            self.stats["silences" if silent else "recoveries"] += 1
+            return "fleet link silent: last peer state kept" if silent else "fleet link back"
+        return None

@@ -1,0 +1,406 @@
+"""Each simulated vehicle on its own endpoint, plus the fleet network, as a drone team has them
+(docs/sitl.md, "One endpoint per vehicle").
+
+On a real vehicle the companion is wired to its own flight controller (a serial port such as
+ArduPilot's TELEM2, or a router's TCP/UDP port) and shares what its peers need over a separate
+fleet network (a mesh radio). This module gives the simulated fleet the same shape, the way
+mavlink-router sits between an autopilot and its clients:
+
+* :class:`VehicleRouter` takes the fleet's traffic (it is one of the fleet's ``outs``) and puts
+  each vehicle's frames on that vehicle's own endpoint only: a UDP socket sending to the
+  companion's address (like one SITL instance's ``--out``), a TCP server (like SITL's port
+  5760), or a pseudo-terminal pair (``os.openpty``: the companion opens the printed device
+  path as a serial port). What arrives on vehicle k's endpoint goes back to the fleet. Only
+  what a stock ArduCopter sends passes: the fleet's NAMED_VALUE_INT task board does not.
+  ``gcs``: every frame both ways is also forwarded to a ground station (and what it sends
+  goes to the fleet), as mavlink-router's extra endpoints do.
+* :class:`FleetNetwork` is the fleet network: a UDP hub that forwards every datagram to every
+  other address it has heard from, like a broadcast radio that does not echo the sender.
+
+Both run as one thread (``RouterThread``) against the wall clock, or are pumped by a test on
+a manual clock over an in-memory network (``pump()``; UDP endpoints only). ``tlog``: every
+frame they carry, as the fleet's .tlog (wire/tlog.py).
+"""
+from __future__ import annotations
+
+import errno
+import os
+import select
+import socket
+import threading
+import tty
+from collections import Counter
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from wire.framing import frame_length, frame_route, pack_datagrams, split_frames
+
+#: what the fleet sends that no stock ArduCopter does (docs/mavlink.md, "Task progress")
+NOT_STOCK = frozenset({mavlink.MAVLINK_MSG_ID_NAMED_VALUE_INT})
+MAX_PEERS = 64
+
+
+def _udp(bind=("127.0.0.1", 0)) -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(bind)
+    s.setblocking(False)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+    return s
+
+
+class _Splitter:
+    """Whole frames out of a byte stream (a frame may arrive in pieces)."""
+
+    def __init__(self) -> None:
+        self.buf = bytearray()
+
+    def frames(self, data: bytes) -> list[bytes]:
+        buf = self.buf
+        buf += data
+        out, i = [], 0
+        while i < len(buf):
+            if buf[i] not in (0xFD, 0xFE):
+                i += 1
+                continue
+            flen = frame_length(buf, i)
+            if flen is None or i + flen > len(buf):
+                break
+            out.append(bytes(buf[i:i + flen]))
+            i += flen
+        del buf[:i]
+        if len(buf) > 4096:
+            buf.clear()
+        return out
+
+
+class UdpEndpoint:
+    """Vehicle k on a UDP socket of its own: sends to ``to`` (the companion's udpin) and to whoever
+    has sent it something."""
+
+    kind = "udp"
+
+    def __init__(self, to: tuple[str, int] | None = None, sock=None) -> None:
+        self.sock = sock if sock is not None else _udp()
+        self.peers: list = [tuple(to)] if to is not None else []
+
+    def address(self) -> str:
+        return "udp:%s:%d" % self.sock.getsockname()[:2]
+
+    def fds(self):
+        return [self.sock]
+
+    def send(self, frames: list[bytes]) -> None:
+        for d in pack_datagrams(frames):
+            for p in self.peers:
+                try:
+                    self.sock.sendto(d, p)
+                except OSError:
+                    pass
+
+    def receive(self, ready) -> list[bytes]:
+        out = []
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return out
+            except OSError:
+                continue
+            if addr not in self.peers and len(self.peers) < MAX_PEERS:
+                self.peers.append(addr)
+            out.extend(split_frames(data))
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class TcpEndpoint:
+    """Vehicle k as a TCP server on loopback (one client at a time; a new one replaces it)."""
+
+    kind = "tcp"
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 0) -> None:
+        self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.server.bind((host, port))
+        self.server.listen(2)
+        self.server.setblocking(False)
+        self.client: socket.socket | None = None
+        self.split = _Splitter()
+        self.stats: Counter = Counter()
+
+    def address(self) -> str:
+        return "tcp:%s:%d" % self.server.getsockname()[:2]
+
+    def fds(self):
+        return [self.server] + ([self.client] if self.client is not None else [])
+
+    def send(self, frames: list[bytes]) -> None:
+        if self.client is None:
+            return
+        try:
+            self.client.sendall(b"".join(frames))
+        except BlockingIOError:
+            self.stats["dropped_frames"] += len(frames)  # a client that does not read: drop, as a radio would
+        except OSError:
+            self._drop_client()
+
+    def _drop_client(self) -> None:
+        if self.client is not None:
+            self.client.close()
+        self.client = None
+        self.split = _Splitter()
+
+    def receive(self, ready) -> list[bytes]:
+        if self.server in ready:
+            try:
+                conn, _ = self.server.accept()
+                self._drop_client()
+                conn.setblocking(False)
+                conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                self.client = conn
+            except OSError:
+                pass
+        if self.client is None or self.client not in ready:
+            return []
+        try:
+            data = self.client.recv(65535)
+        except (BlockingIOError, InterruptedError):
+            return []
+        except OSError:
+            data = b""
+        if not data:
+            self._drop_client()
+            return []
+        return self.split.frames(data)
+
+    def close(self) -> None:
+        self._drop_client()
+        self.server.close()
+
+
+class PtyEndpoint:
+    """Vehicle k behind a pseudo-terminal pair: the companion opens ``device`` as a serial port
+    (any baud; a pty has none). We keep the device end open too, so the line stays up while the
+    companion is not there yet (what we send then is dropped, as on an unread serial line)."""
+
+    kind = "serial"
+
+    def __init__(self) -> None:
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)  # no echo, no line editing: a byte pipe like a UART
+        os.set_blocking(self.master, False)
+        self.device = os.ttyname(self.slave)
+        self.split = _Splitter()
+        self.stats: Counter = Counter()
+
+    def address(self) -> str:
+        return f"{self.device}:57600"
+
+    def fileno(self) -> int:
+        return self.master
+
+    def fds(self):
+        return [self]
+
+    def send(self, frames: list[bytes]) -> None:
+        data = b"".join(frames)
+        try:
+            os.write(self.master, data)
+        except OSError as exc:
+            if exc.errno not in (errno.EAGAIN, errno.EIO):
+                raise
+            self.stats["dropped_frames"] += len(frames)
+
+    def receive(self, ready) -> list[bytes]:
+        if self not in ready:
+            return []
+        try:
+            data = os.read(self.master, 65535)
+        except OSError:
+            return []
+        return self.split.frames(data)
+
+    def close(self) -> None:
+        for fd in (self.master, self.slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+class VehicleRouter:
+    """The fleet's traffic split onto one endpoint per vehicle (and a ground station, if any)."""
+
+    def __init__(self, fleet_address: tuple[str, int], endpoints: list, sock=None,
+                 gcs: tuple[str, int] | None = None, tlog=None, now=None) -> None:
+        self.fleet_address = tuple(fleet_address)
+        self.endpoints = endpoints
+        self.sock = sock if sock is not None else _udp()  # our side of the fleet's radio network
+        self.gcs_sock = _udp() if gcs is not None and sock is None else None
+        self.gcs = tuple(gcs) if gcs is not None else None
+        self.tlog, self.now = tlog, now
+        self.stats: Counter = Counter()
+
+    @property
+    def address(self) -> tuple[str, int]:
+        return self.sock.getsockname()[:2]
+
+    def fds(self) -> list:
+        out = [self.sock] + ([self.gcs_sock] if self.gcs_sock is not None else [])
+        for e in self.endpoints:
+            out.extend(e.fds())
+        return out
+
+    def _log(self, frames) -> None:
+        if self.tlog is not None:
+            t = None if self.now is None else self.now()
+            for f in frames:
+                self.tlog.write(f, t)
+
+    def _to_gcs(self, frames: list[bytes]) -> None:
+        if self.gcs is None or not frames:
+            return
+        for d in pack_datagrams(frames):
+            try:
+                (self.gcs_sock or self.sock).sendto(d, self.gcs)
+            except OSError:
+                self.stats["gcs_errors"] += 1
+
+    def _to_fleet(self, frames: list[bytes]) -> None:
+        for d in pack_datagrams(frames):
+            try:
+                self.sock.sendto(d, self.fleet_address)
+            except OSError:
+                self.stats["fleet_errors"] += 1
+
+    def pump(self, ready=None) -> None:
+        ready = self.fds() if ready is None else ready
+        if self.sock in ready or ready is None:
+            per: dict[int, list[bytes]] = {}
+            while True:
+                try:
+                    data, addr = self.sock.recvfrom(65535)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:
+                    continue
+                if addr[:2] != self.fleet_address[:2]:
+                    self.stats["strangers"] += 1
+                    continue
+                for f in split_frames(data):
+                    sysid, _comp, msgid = frame_route(f)
+                    if msgid in NOT_STOCK:
+                        self.stats["not_stock"] += 1
+                        continue
+                    per.setdefault(sysid, []).append(f)
+            for sysid, frames in per.items():
+                if 1 <= sysid <= len(self.endpoints):
+                    self.endpoints[sysid - 1].send(frames)
+                    self._log(frames)
+                    self._to_gcs(frames)
+        for e in self.endpoints:
+            frames = e.receive(ready)
+            if frames:
+                self._log(frames)
+                self._to_fleet(frames)
+                self._to_gcs(frames)
+        if self.gcs_sock is not None and self.gcs_sock in ready:
+            while True:
+                try:
+                    data, _ = self.gcs_sock.recvfrom(65535)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:
+                    continue
+                self._to_fleet(split_frames(data))
+
+    def describe(self) -> list[str]:
+        return [e.address() for e in self.endpoints]
+
+    def close(self) -> None:
+        for e in self.endpoints:
+            e.close()
+        self.sock.close()
+        if self.gcs_sock is not None:
+            self.gcs_sock.close()
+
+
+class FleetNetwork:
+    """The fleet network: every datagram to every other address heard (a broadcast radio)."""
+
+    def __init__(self, sock=None, bind=("127.0.0.1", 0), tlog=None, now=None, gcs=None) -> None:
+        self.sock = sock if sock is not None else _udp(bind)
+        self.peers: list = []
+        self.tlog, self.now = tlog, now
+        self.gcs = tuple(gcs) if gcs is not None else None
+        self.stats: Counter = Counter()
+
+    @property
+    def address(self) -> tuple[str, int]:
+        return self.sock.getsockname()[:2]
+
+    def fds(self) -> list:
+        return [self.sock]
+
+    def pump(self, ready=None) -> None:
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                continue
+            self.stats["datagrams"] += 1
+            if addr not in self.peers:
+                if len(self.peers) >= MAX_PEERS:
+                    self.stats["refused_peers"] += 1
+                    continue
+                self.peers.append(addr)
+            for p in self.peers:
+                if p != addr:
+                    try:
+                        self.sock.sendto(data, p)
+                    except OSError:
+                        self.stats["errors"] += 1
+            if self.gcs is not None:
+                try:
+                    self.sock.sendto(data, self.gcs)
+                except OSError:
+                    pass
+            if self.tlog is not None:
+                t = None if self.now is None else self.now()
+                for f in split_frames(data):
+                    self.tlog.write(f, t)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class RouterThread:
+    """Runs routers (VehicleRouter, FleetNetwork) on the wall clock until stopped."""
+
+    def __init__(self, *routers) -> None:
+        self.routers = routers
+        self._stop = threading.Event()
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="sitl-endpoints", daemon=True)
+
+    def start(self) -> "RouterThread":
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                fds = [fd for r in self.routers for fd in r.fds()]
+                ready, _, _ = select.select(fds, [], [], 0.05)
+                if ready:
+                    for r in self.routers:
+                        r.pump(ready)
+        except BaseException as exc:  # surfaced by the owner
+            self.error = exc
+
+    def stop(self, timeout: float = 2.0) -> None:
+        self._stop.set()
+        self._thread.join(timeout)
