@@ -27,6 +27,7 @@ from onboard.link import free_udp_port
 from onboard.runtime import load_bundle
 from onboard.shield import default_margin, shield_actions
 
+from sitl_bridge.endpoints import SitlEndpoints
 from sitl_bridge.faults import parse_faults
 from sitl_bridge.fleet import Fleet
 
@@ -56,10 +57,16 @@ def simulate(runtime, s: Scenario, missions: Missions, margin: float, max_steps:
     }
 
 
-def _agent_cmd(bundle: str, k: int, port: int, log: Path, speed: float, start_at: float,
+#: the ways `modn fly` links the companions (docs/onboard.md, "Links"): each on its own vehicle's
+#: endpoint (udp, tcp, serial) plus the fleet network, or all on the fleet's one radio network
+LINKS = ("udp", "tcp", "serial", "radio")
+
+
+def _agent_cmd(bundle: str, k: int, links: list[str], log: Path, speed: float, start_at: float,
                max_steps: int, margin: float | None, key_file: Path | None, timeout_s: float) -> list[str]:
-    cmd = modn_command("onboard", "--bundle", bundle, "--drone", str(k),
-                       "--connect", f"udpin:127.0.0.1:{port}", "--log", str(log), "--speed", repr(speed),
+    """``links``: ["--connect", URL] or ["--autopilot", URL, "--fleet", URL, "--mission", FILE, "--tlog", FILE]."""
+    cmd = modn_command("onboard", "--bundle", bundle, "--drone", str(k), *links,
+                       "--log", str(log), "--speed", repr(speed),
                        "--start-at", repr(start_at), "--max-steps", str(max_steps), "--timeout", f"{timeout_s:.1f}")
     if margin is not None:
         cmd += ["--margin", repr(margin)]
@@ -71,15 +78,23 @@ def _agent_cmd(bundle: str, k: int, port: int, log: Path, speed: float, start_at
 def fly_mission(bundle, scenario: Scenario | None = None, missions: Missions | None = None, seed: int = 0,
                 speed: float = 10.0, faults: str | None = None, signing_key: bytes | None = None,
                 max_steps: int | None = None, margin: float | None = None, log_dir=None,
-                timeout_s: float | None = None, simulated: bool = False) -> dict:
+                timeout_s: float | None = None, simulated: bool = False, link: str = "udp",
+                gcs: tuple[str, int] | None = None) -> dict:
     """Fly one mission with the fleet and K onboard agents; returns the mission report.
 
     ``scenario`` (if given) must be the bundle's; ``missions`` (one mission) defaults to the
     one drawn from ``seed``. ``faults`` is the fleet's fault spec (sitl_bridge.faults).
     ``simulated``: the agents run in this process on one manual clock with the fleet
     (ground/simflight.py) instead of as processes on loopback in real time — deterministic,
-    as fast as the CPU allows, ``speed`` unused; the same report.
+    as fast as the CPU allows, ``speed`` unused; the same report (``link`` udp or radio).
+    ``link``: one of LINKS. ``gcs``: forward every vehicle's and companion's traffic to this UDP
+    address, as mavlink-router would. The logs folder gets drone{k}.jsonl, drone{k}.tlog and
+    fleet.tlog (not in radio mode's real-time flight, whose companions have no tlog).
     """
+    if link not in LINKS:
+        raise InputError(f"--link must be one of {', '.join(LINKS)}, got {link!r}")
+    if simulated and link in ("tcp", "serial"):
+        raise InputError(f"a simulated (manual clock) flight runs over memory datagrams: --link {link} needs real time")
     bundle = str(bundle)
     runtime = load_bundle(bundle, scenario=scenario)
     s = runtime.scenario
@@ -107,7 +122,7 @@ def fly_mission(bundle, scenario: Scenario | None = None, missions: Missions | N
     agent_timeout = wall_budget - 5.0
     if simulated:
         return _fly_simulated(bundle, s, missions, seed, faults, signing_key, steps_cap, margin, start_at, sim_budget,
-                              logs, sim, used_margin)
+                              logs, sim, used_margin, link)
     key_file = None
     if signing_key is not None:
         key_file = logs / "signing.key"
@@ -119,21 +134,35 @@ def fly_mission(bundle, scenario: Scenario | None = None, missions: Missions | N
     children = Children()
     fleet = None
     truth = None
+    endpoints = None
     summaries: list[dict | None] = [None] * s.n_drones
     t0 = time.monotonic()
     deadline = t0 + wall_budget
     try:
-        for k, port in enumerate(ports):
+        if link == "radio":
+            outs = [("127.0.0.1", p) for p in ports] + ([gcs] if gcs is not None else [])
+            agent_links = [["--connect", f"udpin:127.0.0.1:{p}"] for p in ports]
+        else:
+            mission_file = logs / "mission.json"
+            mission_file.write_text(missions.to_json(s))
+            for name in [f"drone{k}.tlog" for k in range(s.n_drones)] + ["fleet.tlog"]:
+                (logs / name).unlink(missing_ok=True)
+            endpoints = SitlEndpoints(link, s.n_drones, ports, gcs=gcs, tlog_path=logs / "fleet.tlog").start()
+            outs = [endpoints.address]
+            agent_links = [["--autopilot", url, "--fleet", endpoints.fleet_url(), "--mission", str(mission_file),
+                            "--tlog", str(logs / f"drone{k}.tlog")] for k, url in enumerate(endpoints.vehicle_urls())]
+        for k in range(s.n_drones):
             log = logs / f"drone{k}.jsonl"
             log.unlink(missing_ok=True)
-            children.spawn(_agent_cmd(bundle, k, port, log, speed, start_at, steps_cap, margin, key_file, agent_timeout),
-                           stderr_path=logs / f"drone{k}.stderr")
+            children.spawn(_agent_cmd(bundle, k, agent_links[k], log, speed, start_at, steps_cap, margin, key_file,
+                                      agent_timeout), stderr_path=logs / f"drone{k}.stderr")
         for k, p in enumerate(children.procs):  # each agent says when it listens
             line = children.read_json(p, min(deadline, time.monotonic() + 60))
             if not line or line.get("event") != "listening":
                 raise RuntimeError(f"onboard agent {k} did not start: see {logs / f'drone{k}.stderr'}")
-        fleet = Fleet(s, missions, seed=seed, speed=speed, outs=[("127.0.0.1", p) for p in ports],
-                      faults=faults, signing_key=signing_key).start()
+        fleet = Fleet(s, missions, seed=seed, speed=speed, outs=outs, faults=faults, signing_key=signing_key).start()
+        if endpoints is not None:
+            endpoints.attach(fleet.address)
         for k, p in enumerate(children.procs):
             summaries[k] = (children.read_json(p, deadline) or {}).get("summary")
         children.wait_all(deadline)
@@ -141,6 +170,8 @@ def fly_mission(bundle, scenario: Scenario | None = None, missions: Missions | N
     finally:
         children.stop()
         truth = fleet.stop() if fleet is not None else None
+        if endpoints is not None:
+            endpoints.stop()
         if key_file is not None:
             key_file.unlink(missing_ok=True)  # the key lived only as long as the flight
     wall_s = time.monotonic() - t0
@@ -152,19 +183,19 @@ def fly_mission(bundle, scenario: Scenario | None = None, missions: Missions | N
 
 def _fly_simulated(bundle: str, s: Scenario, missions: Missions, seed: int, faults: str | None,
                    signing_key: bytes | None, steps_cap: int, margin: float | None, start_at: float,
-                   sim_budget: float, logs: Path, sim: dict, used_margin: float) -> dict:
+                   sim_budget: float, logs: Path, sim: dict, used_margin: float, link: str = "udp") -> dict:
     """The agents as `modn onboard` configures them, in this process, on one manual clock."""
     from onboard.loop import AgentConfig
 
     from .simflight import SimFlight
 
     runtimes = [load_bundle(bundle, drone=k, scenario=s) for k in range(s.n_drones)]
-    for k in range(s.n_drones):
-        (logs / f"drone{k}.jsonl").unlink(missing_ok=True)
+    for name in [f"drone{k}.{ext}" for k in range(s.n_drones) for ext in ("jsonl", "tlog")] + ["fleet.tlog"]:
+        (logs / name).unlink(missing_ok=True)
     cfg = AgentConfig(start_at=start_at, max_steps=steps_cap, margin=margin)
     t0 = time.monotonic()
     flight = SimFlight(runtimes, log_dir=logs, config=cfg, missions=missions, seed=seed, faults=faults,
-                       signing_key=signing_key)
+                       signing_key=signing_key, links="radio" if link == "radio" else "vehicle", tlogs=True)
     summaries, truth, _ = flight.run(sim_s=sim_budget, settle_s=5.0)
     codes = [0 if sm["ok"] else 1 for sm in summaries]
     report = mission_report(s, truth, summaries, sim, start_at, 1.0, faults, time.monotonic() - t0, logs,

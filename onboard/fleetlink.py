@@ -66,6 +66,7 @@ class OwnProgress:
 
     def __init__(self, s: Scenario, task_xy: np.ndarray) -> None:
         self.task_of_cell = {(int(x), int(y)): j for j, (x, y) in enumerate(task_xy)}
+        self.slack_s = 0.5 * s.step_seconds
         self.sessions: list[tuple[float, int | None]] = []  # (start, task or None = not capturing)
         self.counted = 0
         self.unattributed = 0
@@ -84,9 +85,12 @@ class OwnProgress:
             self.counted = image_count
             return False
         rise, self.counted = image_count - self.counted, image_count
+        # the latest capture that had begun by the vehicle's stamp, with half a step of slack for the
+        # two clocks: a capture on another task is always at least a move step (plus the last
+        # unit's 0.1 step, docs/mavlink.md) after this one's units, so slack never picks it
         task = None
         for start, t in reversed(self.sessions):
-            if start <= stamp_s + 1e-6:
+            if t is not None and start <= stamp_s + self.slack_s:
                 task = t
                 break
         if task is None:

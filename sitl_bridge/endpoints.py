@@ -84,7 +84,10 @@ class UdpEndpoint:
         self.peers: list = [tuple(to)] if to is not None else []
 
     def address(self) -> str:
-        return "udp:%s:%d" % self.sock.getsockname()[:2]
+        """The URL the companion gives ``--autopilot``: it listens where we send."""
+        if self.peers:
+            return "udpin:%s:%d" % self.peers[0][:2]
+        return "udpout:%s:%d" % self.sock.getsockname()[:2]
 
     def fds(self):
         return [self.sock]
@@ -268,6 +271,8 @@ class VehicleRouter:
                 self.stats["gcs_errors"] += 1
 
     def _to_fleet(self, frames: list[bytes]) -> None:
+        if self.fleet_address[1] == 0:
+            return  # the fleet is not running yet
         for d in pack_datagrams(frames):
             try:
                 self.sock.sendto(d, self.fleet_address)
@@ -285,8 +290,8 @@ class VehicleRouter:
                     break
                 except OSError:
                     continue
-                if addr[:2] != self.fleet_address[:2]:
-                    self.stats["strangers"] += 1
+                if tuple(addr[:2]) != self.fleet_address[:2]:
+                    self.stats["strangers"] += 1  # only the fleet speaks for the vehicles
                     continue
                 for f in split_frames(data):
                     sysid, _comp, msgid = frame_route(f)
@@ -404,3 +409,58 @@ class RouterThread:
     def stop(self, timeout: float = 2.0) -> None:
         self._stop.set()
         self._thread.join(timeout)
+
+
+def make_endpoints(kind: str, n: int, companion_ports: list[int] | None = None, host: str = "127.0.0.1") -> list:
+    """``n`` vehicle endpoints of one kind: "udp" (sending to ``companion_ports``), "tcp" (servers on
+    free ports) or "serial" (pseudo-terminal pairs)."""
+    if kind == "udp":
+        if companion_ports is None or len(companion_ports) != n:
+            raise ValueError("udp endpoints need one companion port per vehicle")
+        return [UdpEndpoint(to=(host, p)) for p in companion_ports]
+    if kind == "tcp":
+        return [TcpEndpoint(host) for _ in range(n)]
+    if kind == "serial":
+        return [PtyEndpoint() for _ in range(n)]
+    raise ValueError(f"unknown endpoint kind {kind!r}")
+
+
+class SitlEndpoints:
+    """The per-vehicle endpoints and the fleet network of one running fleet, on their own thread:
+    ``start`` before the fleet (the companions connect to the endpoints), ``attach(fleet)`` once it
+    runs, ``stop`` at the end."""
+
+    def __init__(self, kind: str, n: int, companion_ports: list[int] | None = None,
+                 fleet_net: tuple[str, int] = ("127.0.0.1", 0), gcs: tuple[str, int] | None = None,
+                 tlog_path=None) -> None:
+        from wire.tlog import TlogWriter
+
+        self.tlog = TlogWriter(tlog_path) if tlog_path is not None else None
+        self.router = VehicleRouter(("0.0.0.0", 0), make_endpoints(kind, n, companion_ports), gcs=gcs, tlog=self.tlog)
+        self.hub = FleetNetwork(bind=fleet_net, tlog=self.tlog, gcs=gcs)
+        self.thread = RouterThread(self.router, self.hub)
+
+    def start(self) -> "SitlEndpoints":
+        self.thread.start()
+        return self
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """Where the fleet must send (one of its ``outs``)."""
+        return self.router.address
+
+    def attach(self, fleet_address: tuple[str, int]) -> None:
+        self.router.fleet_address = tuple(fleet_address)
+
+    def vehicle_urls(self) -> list[str]:
+        return self.router.describe()
+
+    def fleet_url(self) -> str:
+        return "udpout:%s:%d" % self.hub.address
+
+    def stop(self) -> None:
+        self.thread.stop()
+        self.router.close()
+        self.hub.close()
+        if self.tlog is not None:
+            self.tlog.close()

@@ -27,9 +27,15 @@ def add_arguments(p) -> None:
     p.add_argument("--margin", type=float, default=None,
                    help="shield margin above the return reserve, in energy units (default: one hover step)")
     p.add_argument("--logs", metavar="DIR", default=None,
-                   help="folder for the decision logs drone{k}.jsonl (default: a new temporary folder)")
+                   help="folder for the decision logs drone{k}.jsonl and the tlogs drone{k}.tlog, fleet.tlog (default: a new temporary folder)")
     p.add_argument("--timeout", type=float, default=None, metavar="SECONDS",
                    help="wall-clock limit for the whole flight (default: from the step cap and the speed)")
+    p.add_argument("--link", choices=("udp", "tcp", "serial", "radio"), default="udp",
+                   help="how each companion reaches its vehicle: its own endpoint over udp, tcp or serial "
+                        "(pseudo-terminals) plus the fleet network; or radio: all on the fleet's one network "
+                        "(default: udp; docs/onboard.md, \"Links\")")
+    p.add_argument("--gcs", metavar="URL", default=None,
+                   help="forward every vehicle's and companion's traffic to a ground station, udpout:HOST:PORT")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
 
 
@@ -52,8 +58,13 @@ def run(args) -> int:
     elif args.scenario:
         scenario = presets.get(args.scenario)
     key = os.urandom(32) if args.sign else None
+    gcs = None
+    if args.gcs:
+        from wire.address import Kind, parse_address
+
+        gcs = parse_address(args.gcs, "--gcs", kinds=(Kind.UDPOUT,)).hostport
     report = fly_mission(args.bundle, scenario=scenario, missions=missions, seed=args.seed, speed=args.speed,
                          faults=args.faults, signing_key=key, max_steps=args.max_steps, margin=args.margin,
-                         log_dir=args.logs, timeout_s=args.timeout)
+                         log_dir=args.logs, timeout_s=args.timeout, link=args.link, gcs=gcs)
     print(json.dumps(report) if args.json else format_report(report))
     return 0 if report["ok"] else 1

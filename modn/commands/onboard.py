@@ -1,7 +1,10 @@
 """Fly one drone's policy over MAVLink, as its companion computer does.
 
-Loads drone k's network from a bundle (numpy only), listens to the fleet on --connect,
-takes off, decides once per simulated time step through the safety shield, returns and
+Loads drone k's network from a bundle (numpy only). Two ways to link it (docs/onboard.md,
+"Links"): its own flight controller on --autopilot (serial DEVICE:BAUD, tcp:, udpin:, udpout:)
+plus the fleet network on --fleet, with the task list from --mission; or the fleet's one radio
+network on --connect (udpin:), which hears every vehicle and their task board. It takes off,
+decides once per simulated time step through the safety shield, returns and
 lands when the tasks are done or a failsafe fires. One JSON line per decision goes to
 --log; the summary is printed as JSON at exit. Exit status 0 once landed at home.
 """
@@ -13,9 +16,19 @@ from mission.errors import InputError
 def add_arguments(p) -> None:
     p.add_argument("--bundle", required=True, help="policy bundle folder (from `modn export`)")
     p.add_argument("--drone", type=int, required=True, help="this drone's index k (0-based; its system id is k+1)")
+    p.add_argument("--autopilot", metavar="URL", default=None,
+                   help="this drone's own flight controller, stock ArduCopter messages only: DEVICE:BAUD (serial, "
+                        "e.g. /dev/ttyAMA0:921600 on TELEM2), tcp:HOST:PORT, udpin:HOST:PORT or udpout:HOST:PORT")
+    p.add_argument("--fleet", metavar="URL", default=None,
+                   help="with --autopilot: the fleet network shared with the other companions, e.g. "
+                        "udpout:10.0.0.255:14600 on a mesh radio, or the fleet endpoint `modn sitl` prints")
+    p.add_argument("--mission", metavar="FILE", default=None,
+                   help="with --autopilot: the mission file (the format `modn fly --mission` reads), the task list")
     p.add_argument("--connect", default=None,
-                   help="where to listen for the fleet, udpin:HOST:PORT (default: udpin:127.0.0.1:<14551+k>, "
-                        "where `modn sitl` sends to drone k's companion)")
+                   help="instead of --autopilot: the fleet's one radio network, udpin:HOST:PORT (default: "
+                        "udpin:127.0.0.1:<14551+k>, where `modn sitl` sends to drone k's companion)")
+    p.add_argument("--tlog", metavar="FILE", default=None,
+                   help="append every MAVLink frame sent and received (both links) to this .tlog")
     p.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing key file (32 raw bytes or 64 hex digits); unsigned frames are then rejected")
     p.add_argument("--log", metavar="FILE", help="append one JSON line per decision (and a summary) to FILE")
@@ -30,39 +43,84 @@ def add_arguments(p) -> None:
                    help="give up after this many wall-clock seconds (default: bounded by simulated-time limits only)")
 
 
+def _missions(args, s):
+    """The mission file's one mission, refused unless it is for the bundle's scenario."""
+    from mission.missions import read_mission_file
+
+    mission_scenario, missions = read_mission_file(args.mission)
+    if mission_scenario.to_dict() != s.to_dict():
+        raise InputError(f"--mission {args.mission} is for scenario {mission_scenario.name!r}, "
+                         f"not the bundle's {s.name!r}")
+    missions.check(s)
+    if len(missions) != 1:
+        raise InputError(f"--mission {args.mission}: one mission expected, got {len(missions)}")
+    return missions
+
+
 def run(args) -> int:
     import signal
+    import time
 
-    from mission.errors import InputError
-    from onboard.link import Link
-    from wire.address import companion_port
-    from wire.signing import load_key
     from onboard.clock import SimClock
+    from onboard.fleetlink import FleetLink
+    from onboard.link import Link
     from onboard.log import DecisionLog, print_json
     from onboard.loop import Agent, AgentConfig
     from onboard.runtime import load_bundle
+    from wire.address import companion_port
+    from wire.signing import load_key
+    from wire.tlog import TlogWriter
 
     runtime = load_bundle(args.bundle, drone=args.drone)
+    s = runtime.scenario
     key = load_key(args.signing_key) if args.signing_key else None
     if args.max_steps is not None and args.max_steps < 1:
         raise InputError(f"--max-steps must be >= 1, got {args.max_steps}")
-    connect = args.connect or f"udpin:127.0.0.1:{companion_port(args.drone)}"
-    link = Link(args.drone, runtime.scenario.n_drones, connect, signing_key=key, clock=SimClock(args.speed))
+    own_only = args.autopilot is not None
+    if own_only and args.connect:
+        raise InputError("--connect (the fleet's one radio network) and --autopilot (the own flight controller) "
+                         "are two ways to link: give one")
+    if not own_only and (args.fleet or args.mission):
+        raise InputError("--fleet and --mission go with --autopilot")
+    if own_only and not (args.fleet and args.mission):
+        raise InputError("--autopilot needs --fleet URL (the peers) and --mission FILE (the task list)")
+    missions = _missions(args, s) if own_only else None
+    tlog = TlogWriter(args.tlog, offset_s=time.time()) if args.tlog else None
+    clock = SimClock(args.speed)
+    fleet = None
+    if own_only:
+        link = Link(args.drone, s.n_drones, args.autopilot, signing_key=key, clock=clock, own_only=True,
+                    flag="--autopilot", tlog=tlog)
+        try:
+            fleet = FleetLink(args.drone, s, args.fleet, link, missions.task_xy[0], missions.lengths[0], tlog=tlog)
+        except BaseException:
+            link.close()
+            raise
+    else:
+        connect = args.connect or f"udpin:127.0.0.1:{companion_port(args.drone)}"
+        link = Link(args.drone, s.n_drones, connect, signing_key=key, clock=clock, tlog=tlog)
     log = DecisionLog(args.log)
     cfg = AgentConfig(start_at=args.start_at, max_steps=args.max_steps, margin=args.margin)
-    agent = Agent(runtime, args.drone, link, log, cfg)
+    agent = Agent(runtime, args.drone, link, log, cfg, fleet=fleet)
 
     def stop(signum, _frame):  # SIGTERM/SIGINT: leave the loop, write the summary, exit non-zero
         agent.stop_requested = signal.Signals(signum).name
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
-    print_json({"event": "listening", "drone": args.drone, "address": "%s:%d" % link.address[:2],
-                "signed": key is not None})
+    address = args.autopilot if own_only else "%s:%d" % link.address[:2]
+    print_json({"event": "listening", "drone": args.drone, "address": address, "signed": key is not None,
+                **({"fleet": args.fleet} if own_only else {})})
     try:
         summary = agent.run(wall_timeout_s=args.timeout)
     finally:
         log.close()
         link.close()
+        if fleet is not None:
+            fleet.close()
+        if tlog is not None:
+            tlog.close()
+    if fleet is not None:
+        summary["fleet_link"] = dict(fleet.stats)
     print_json({"summary": summary})
     return 0 if summary["ok"] else 1
