@@ -192,6 +192,8 @@ def _fly_simulated(bundle: str, s: Scenario, missions: Missions, seed: int, faul
     runtimes = [load_bundle(bundle, drone=k, scenario=s) for k in range(s.n_drones)]
     for name in [f"drone{k}.{ext}" for k in range(s.n_drones) for ext in ("jsonl", "tlog")] + ["fleet.tlog"]:
         (logs / name).unlink(missing_ok=True)
+    if link != "radio":
+        (logs / "mission.json").write_text(missions.to_json(s))  # what each companion flew (and replay reads)
     cfg = AgentConfig(start_at=start_at, max_steps=steps_cap, margin=margin)
     t0 = time.monotonic()
     flight = SimFlight(runtimes, log_dir=logs, config=cfg, missions=missions, seed=seed, faults=faults,

@@ -25,6 +25,8 @@ COMMANDS = {
     "onboard": ("onboard", "fly one drone's policy over MAVLink (companion computer)"),
     "fly": ("fly", "fleet + onboard agents on loopback: the whole mission on one machine"),
     "demo": ("demo", "the main job: train -> export -> fly on a small scenario"),
+    "replay": ("replay", "rebuild a companion's decisions from its tlog and check them"),
+    "plot-flight": ("plot_flight", "draw a flight's paths, batteries and task progress from its logs"),
 }
 
 

@@ -35,10 +35,10 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mission import Action
-from mission.encoder import encode
 
 from wire.fleetnet import ACTION_NAME, HOLD_ACTION, PARK_ACTION, RESERVE_NAME
 
+from .decision import decide
 from .link import Link
 from .log import DecisionLog
 from .shield import Shield, Verdict
@@ -341,18 +341,14 @@ class Agent:
                 self._failsafe(f"telemetry unfit for {self.stale_run} steps", now)
             return
         self.stale_run = 0
-        obs = encode(self.s, state.task_xy, state.pos, state.last_action, state.remaining, state.battery)
-        q = np.asarray(self.rt.q(obs), dtype=np.float64).reshape(-1)
-        if q.shape != (10,) or not np.all(np.isfinite(q)):
+        d = decide(self.rt, self.shield, self.s, k, state)  # onboard/decision.py, shared with ground/replay.py
+        q, chosen, executed, verdict = d.q, d.chosen, d.executed, d.verdict
+        if d.why == "non-finite":
             record.update(q=q.tolist(), chosen=None, executed=int(Action.HOVER), reason="non-finite Q-values")
             self.log.write(record)
+            self._tell(state, HOLD_ACTION, now)
             return self._failsafe("non-finite Q-values", now)
-        chosen = int(q.argmax())
-        executed, verdict = self.shield.filter(state.pos[k], state.battery[k], chosen)
-        at_base = tuple(state.pos[k]) == self.s.base_xy
-        if at_base and executed == Action.HOVER and state.battery[k] - self.s.p_hover < self.shield.margin:
-            # the grid parks a hovering drone at the base for free; a real one hovers at altitude and
-            # drains p_hover per step, so once another step would eat into its reserve it lands
+        if d.why == "park":
             record.update(q=np.round(q, 5).tolist(), chosen=chosen, executed=int(Action.HOVER),
                           reason="park: battery at the landing reserve at the base")
             self.log.write(record)

@@ -70,6 +70,8 @@ def read_tlog(path) -> tuple[list[TlogRecord], str | None]:
     i, n = 0, len(data)
     while i < n:
         if n - i < 9:
+            if not out:
+                raise InputError(f"{path} is not a tlog ({n} bytes, not one timestamped frame)")
             return out, f"cut after {len(out)} frames ({n - i} stray bytes at the end)"
         if data[i + 8] not in (MAGIC_V1, MAGIC_V2):
             if not out:
@@ -77,6 +79,8 @@ def read_tlog(path) -> tuple[list[TlogRecord], str | None]:
             return out, f"unreadable from byte {i} on, after {len(out)} frames"
         flen = frame_length(data, i + 8)
         if flen is None or i + 8 + flen > n:
+            if not out:
+                raise InputError(f"{path} is not a tlog (its first frame is cut short)")
             return out, f"cut mid-frame after {len(out)} frames"
         out.append(TlogRecord(_STAMP.unpack_from(data, i)[0], data[i + 8:i + 8 + flen]))
         i += 8 + flen

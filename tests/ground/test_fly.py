@@ -18,16 +18,7 @@ import sys
 
 import pytest
 
-from mission import presets
 from ground.fly import fly_mission
-
-@pytest.fixture(scope="module")
-def low_battery_bundle(tmp_path_factory):
-    from export.bundle_writer import export_untrained
-
-    out = tmp_path_factory.mktemp("fly") / "random-tiny"
-    export_untrained(presets.get("tiny").replace(battery=100.0), out, seed=1)  # a seed that flies away from home
-    return out
 
 
 def test_random_weights_the_shield_brings_everyone_home(tmp_path, low_battery_bundle):
@@ -67,19 +58,6 @@ def test_cli_errors_are_clean(tmp_path, low_battery_bundle):
     (tmp_path / "m.json").write_text("{not json")
     p = modn("--bundle", str(low_battery_bundle), "--mission", str(tmp_path / "m.json"))
     assert p.returncode == 2 and "mission file" in p.stderr
-
-
-@pytest.fixture(scope="module")
-def trained_bundle(tmp_path_factory):
-    """paper-fixed trained for a bounded budget with `modn train`, exported with `modn export`."""
-    root = tmp_path_factory.mktemp("trained")
-    run = subprocess.run([sys.executable, "-m", "modn", "train", "--scenario", "paper-fixed", "--out", str(root / "run"),
-                          "--time-budget", "90", "--no-progress", "--json"], capture_output=True, text=True, timeout=400)
-    assert run.returncode == 0, run.stderr[-2000:]
-    exp = subprocess.run([sys.executable, "-m", "modn", "export", str(root / "run"), "--out", str(root / "bundle")],
-                         capture_output=True, text=True, timeout=300)
-    assert exp.returncode == 0, exp.stderr[-2000:]
-    return root / "bundle"
 
 
 @pytest.mark.slow

@@ -1,0 +1,32 @@
+"""Fixtures of the ground tests: bundles the flights fly (shared by test_fly.py and test_fly_links.py)."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from mission import presets
+
+
+@pytest.fixture(scope="session")
+def trained_bundle(tmp_path_factory):
+    """paper-fixed trained for a bounded budget with `modn train`, exported with `modn export`."""
+    root = tmp_path_factory.mktemp("trained")
+    run = subprocess.run([sys.executable, "-m", "modn", "train", "--scenario", "paper-fixed", "--out", str(root / "run"),
+                          "--time-budget", "90", "--no-progress", "--json"], capture_output=True, text=True, timeout=400)
+    assert run.returncode == 0, run.stderr[-2000:]
+    exp = subprocess.run([sys.executable, "-m", "modn", "export", str(root / "run"), "--out", str(root / "bundle")],
+                         capture_output=True, text=True, timeout=300)
+    assert exp.returncode == 0, exp.stderr[-2000:]
+    return root / "bundle"
+
+
+@pytest.fixture(scope="session")
+def low_battery_bundle(tmp_path_factory):
+    """Random weights on tiny with a small battery: the shield has work to do."""
+    from export.bundle_writer import export_untrained
+
+    out = tmp_path_factory.mktemp("fly") / "random-tiny"
+    export_untrained(presets.get("tiny").replace(battery=100.0), out, seed=1)  # a seed that flies away from home
+    return out
