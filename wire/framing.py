@@ -81,6 +81,30 @@ class FrameReader:
             out.append(Frame(msg, raw))
         return out
 
+    def read_one(self, raw: bytes, own_timestamp: int = 0) -> tuple[bool, Frame | None]:
+        """Exactly one frame that starts at ``raw[0]`` and fills ``raw`` (a stream reader found its
+        bounds): (whether it was a frame at all, the frame if it is good). Not a frame (bad CRC):
+        the caller resynchronises on the next byte."""
+        flen = self._frame_length(raw, 0)
+        if flen is None or flen != len(raw):
+            return False, None
+        frame = bytearray(raw)
+        try:
+            msg = self._decoder.decode(frame)
+        except Exception:  # as in read(): anything a hostile frame provokes
+            self.stats["bad_crc"] += 1
+            return False, None
+        if isinstance(msg, mavlink.MAVLink_unknown):
+            self.stats["unknown_msgid"] += 1
+            return True, None
+        if self.checker is not None:
+            verdict = self.checker.verdict(frame, own_timestamp)
+            if verdict is not Verdict.GOOD:
+                self.stats[verdict.value] += 1
+                return True, None
+        self.stats["frames"] += 1
+        return True, Frame(msg, frame)
+
     def _frame_length(self, data: bytes, i: int) -> int | None:
         """The length of the frame starting at ``data[i]``, or None (counted) if none starts there."""
         n, magic = len(data), data[i]
@@ -180,13 +204,12 @@ class StreamReader:
             flen = frame_length(buf, i)
             if flen is None or i + flen > n:
                 break  # wait for the rest
-            before = self.stats["bad_crc"] + self.stats["garbage_bytes"]
-            frames = self.reader.read(bytes(buf[i:i + flen]), own_timestamp)
-            self.stats["datagrams"] -= 1  # a stream has no datagrams
-            if not frames and self.stats["bad_crc"] + self.stats["garbage_bytes"] > before:
-                i += 1  # not a frame after all: resynchronise
+            was_frame, frame = self.reader.read_one(bytes(buf[i:i + flen]), own_timestamp)
+            if not was_frame:
+                i += 1  # not a frame after all: resynchronise on the next byte
                 continue
-            out.extend(frames)
+            if frame is not None:
+                out.append(frame)
             i += flen
         del buf[:i]
         if len(buf) > self.MAX_BUFFER:
