@@ -1,0 +1,149 @@
+"""`modn fly --link udp|tcp|serial`: each companion on its own vehicle's endpoint with stock
+messages only, plus the fleet network; tlogs, replay and the ground station's view
+(docs/onboard.md, "Links", "Replay", "What the operator sees").
+
+Fast: a random-weight tiny bundle, in simulated time and in short real-time CLI flights.
+Slow: the bundle trained on paper-fixed completes the mission over serial (pseudo-terminals)
+and TCP like over UDP, and replay agrees with every decision, clean and at 20 % loss.
+"""
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from ground.fly import fly_mission
+from ground.replay import replay
+
+
+def _modn(*args, timeout=180):
+    return subprocess.run([sys.executable, "-m", "modn", *args], capture_output=True, text=True, timeout=timeout)
+
+
+def test_a_companion_with_a_stock_autopilot_link_flies_its_share(tmp_path, low_battery_bundle):
+    r = fly_mission(low_battery_bundle, max_steps=20, log_dir=tmp_path, simulated=True, link="udp")
+    assert r["drones_home"] == r["n_drones"] == 2 and r["reserve_violations"] == 0
+    for o in r["onboard"]:
+        assert o["steps_decided"] > 0
+    for k in range(2):
+        summary = json.loads(open(tmp_path / f"drone{k}.jsonl").readlines()[-1])["summary"]
+        link = summary["link"]
+        assert "rx_named_value_int" not in link  # no task board on a stock autopilot link
+        assert link["rx_camera_capture_status"] > 0  # the rate it asked for with SET_MESSAGE_INTERVAL
+        assert link["rx_local_position_ned"] > 0
+
+
+def test_replay_agrees_with_every_decision_at_twenty_percent_loss(tmp_path, low_battery_bundle):
+    fly_mission(low_battery_bundle, max_steps=20, faults="drop=20", seed=3, log_dir=tmp_path, simulated=True)
+    for k in range(2):
+        r = replay(tmp_path / f"drone{k}.tlog", low_battery_bundle)
+        assert r["decisions"] > 5 and r["agree"] == r["decisions"], r["first_divergence"]
+
+
+class _Gcs:
+    """A ground station: a UDP socket collecting every frame sent to it."""
+
+    def __init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.1)
+        self.port = self.sock.getsockname()[1]
+        self.msgs: list = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
+        while not self._stop.is_set():
+            try:
+                data, _ = self.sock.recvfrom(65535)
+            except socket.timeout:
+                continue
+            self.msgs.extend(m for m in (parser.parse_buffer(data) or []) if m.get_type() != "BAD_DATA")
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
+        self.sock.close()
+
+
+def test_tcp_flight_tlogs_replay_and_the_ground_station(tmp_path, low_battery_bundle):
+    gcs = _Gcs()
+    try:
+        p = _modn("fly", "--bundle", str(low_battery_bundle), "--link", "tcp", "--max-steps", "4", "--speed", "20",
+                  "--logs", str(tmp_path), "--gcs", f"udpout:127.0.0.1:{gcs.port}", "--json")
+        time.sleep(0.3)
+    finally:
+        gcs.close()
+    r = json.loads(p.stdout)
+    assert r["drones_home"] == 2 and r["reserve_violations"] == 0, p.stderr[-2000:]
+    # the ground station saw each companion's STATUSTEXT and NAMED_VALUE_FLOAT (component 191)
+    for sysid in (1, 2):
+        mine = [m for m in gcs.msgs if m.get_srcSystem() == sysid and m.get_srcComponent() == 191]
+        kinds = {m.get_type() for m in mine}
+        assert {"STATUSTEXT", "NAMED_VALUE_FLOAT"} <= kinds, kinds
+        assert any(m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1 for m in gcs.msgs
+                   if m.get_srcSystem() == sysid)
+    # pymavlink's own mavlogdump.py reads every tlog
+    dump = os.path.join(os.path.dirname(sys.executable), "mavlogdump.py")
+    for name in ("drone0.tlog", "drone1.tlog", "fleet.tlog"):
+        d = subprocess.run([sys.executable, dump, "--types", "HEARTBEAT,NAMED_VALUE_FLOAT", str(tmp_path / name)],
+                           capture_output=True, text=True, timeout=60, env={**os.environ, "MAVLINK20": "1"})
+        assert d.returncode == 0 and d.stdout.count("HEARTBEAT") > 3, (name, d.stderr[-500:])
+    rp = _modn("replay", str(tmp_path / "drone0.tlog"), "--bundle", str(low_battery_bundle), "--json", timeout=60)
+    got = json.loads(rp.stdout)
+    assert rp.returncode == 0 and got["decisions"] == 4 and got["agree"] == 4 and got["first_divergence"] is None
+
+
+def test_onboard_bad_links_are_one_line_errors(tmp_path, low_battery_bundle):
+    from mission import presets, sample_missions
+    from onboard.runtime import load_bundle
+
+    own, other = tmp_path / "own.json", tmp_path / "other.json"
+    s = load_bundle(low_battery_bundle).scenario
+    own.write_text(sample_missions(s, 1, 0).to_json(s))
+    pf = presets.get("paper-fixed")
+    other.write_text(sample_missions(pf, 1, 0).to_json(pf))
+    cases = [
+        (["--autopilot", "/dev/does-not-exist-modn:57600", "--fleet", "udpout:127.0.0.1:9", "--mission", str(own)],
+         "does not exist"),
+        (["--autopilot", "udpin:127.0.0.1:0", "--fleet", "udpout:127.0.0.1:9", "--mission", str(other)],
+         "is for scenario"),
+        (["--autopilot", "udpin:127.0.0.1:0"], "--fleet"),
+        (["--autopilot", "udpin:127.0.0.1:0", "--connect", "udpin:127.0.0.1:0"], "give one"),
+    ]
+    for extra, words in cases:
+        p = _modn("onboard", "--bundle", str(low_battery_bundle), "--drone", "0", *extra, timeout=60)
+        assert p.returncode == 2 and words in p.stderr and "Traceback" not in p.stderr, p.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("link", ["serial", "tcp"])
+def test_trained_policy_completes_over_serial_and_tcp(tmp_path, trained_bundle, link):
+    p = _modn("fly", "--bundle", str(trained_bundle), "--link", link, "--logs", str(tmp_path), "--json", timeout=300)
+    r = json.loads(p.stdout)
+    assert p.returncode == 0, r
+    assert r["completed"] and r["drones_home"] == 4 and r["reserve_violations"] == 0
+    assert abs(r["steps"] - r["simulation"]["steps"]) <= 2, (r["steps"], r["simulation"]["steps"])
+    for k in range(4):
+        got = replay(tmp_path / f"drone{k}.tlog", trained_bundle)
+        assert got["agree"] == got["decisions"] > 0, got["first_divergence"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("faults", [None, "drop=20"])
+def test_trained_replay_agrees_clean_and_lossy(tmp_path, trained_bundle, faults):
+    r = fly_mission(trained_bundle, faults=faults, log_dir=tmp_path, simulated=True)
+    assert r["completed"] and r["drones_home"] == 4 and r["reserve_violations"] == 0
+    for k in range(4):
+        got = replay(tmp_path / f"drone{k}.tlog", trained_bundle)
+        assert got["agree"] == got["decisions"] > 0, got["first_divergence"]
