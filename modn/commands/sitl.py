@@ -32,6 +32,22 @@ def add_arguments(p) -> None:
                         "drone k's companion, all on 127.0.0.1)")
     p.add_argument("--bind", default="127.0.0.1:0", metavar="HOST:PORT",
                    help="the fleet's own UDP address (default: 127.0.0.1 on a free port, printed at start)")
+    each = p.add_mutually_exclusive_group()
+    each.add_argument("--serial", action="store_true",
+                      help="each vehicle on a pseudo-terminal pair of its own, like a flight controller's TELEM2 "
+                           "(the device paths are printed; the companion gives --autopilot DEVICE:BAUD), stock "
+                           "messages only, plus the fleet network (--fleet-net)")
+    each.add_argument("--tcp", action="store_true",
+                      help="each vehicle on a TCP server of its own, like one ArduPilot SITL per vehicle (ports printed)")
+    each.add_argument("--udp-each", action="store_true",
+                      help=f"each vehicle sending only its own traffic to 127.0.0.1:{COMPANION_BASE_PORT}+k "
+                           "(the companion listens there with --autopilot udpin:...)")
+    p.add_argument("--fleet-net", default="127.0.0.1:14600", metavar="HOST:PORT",
+                   help="with --serial/--tcp/--udp-each: the fleet network's UDP endpoint, which the companions "
+                        "join with --fleet udpout:HOST:PORT (default: 127.0.0.1:14600)")
+    p.add_argument("--tlog", metavar="FILE", default=None,
+                   help="with --serial/--tcp/--udp-each: write every frame to and from the vehicles and on the fleet "
+                        "network to this .tlog")
     p.add_argument("--signing-key", metavar="FILE",
                    help="32-byte MAVLink 2 signing key: sign everything sent, ignore unsigned, wrongly signed or replayed packets")
     p.add_argument("--faults", metavar="SPEC", default="",
@@ -121,8 +137,13 @@ def run(args) -> int:
         raise InputError(f"--speed must be in (0, 1000], got {args.speed}")
     if args.duration is not None and not args.duration > 0:
         raise InputError(f"--duration must be > 0, got {args.duration}")
-    outs = [parse_endpoint(o) for o in args.out] or (
-        [("127.0.0.1", GCS_PORT)] + [("127.0.0.1", companion_port(k)) for k in range(scenario.n_drones)])
+    each = "serial" if args.serial else "tcp" if args.tcp else "udp" if args.udp_each else None
+    if each is None:
+        outs = [parse_endpoint(o) for o in args.out] or (
+            [("127.0.0.1", GCS_PORT)] + [("127.0.0.1", companion_port(k)) for k in range(scenario.n_drones)])
+    else:  # the fleet speaks only to the per-vehicle endpoints; --out endpoints get everything, as a GCS
+        outs = [parse_endpoint(o) for o in args.out]
+        fleet_net = _bind(args.fleet_net)
     faults = parse_faults(args.faults, scenario.n_drones)  # a bad spec fails before anything starts
     _check_writable(args.report)
     key = load_key(args.signing_key) if args.signing_key else None
@@ -135,12 +156,28 @@ def run(args) -> int:
     fleet = Fleet(scenario, missions, seed=args.seed, speed=args.speed, outs=outs, bind=_bind(args.bind),
                   faults=faults, signing_key=key, vehicle_config=config, rates_hz=parse_rates(args.rate))
 
+    endpoints = None
+    if each is not None:
+        from sitl_bridge.endpoints import SitlEndpoints
+
+        try:
+            endpoints = SitlEndpoints(each, scenario.n_drones, [companion_port(k) for k in range(scenario.n_drones)],
+                                      fleet_net=fleet_net, tlog_path=args.tlog)
+        except OSError as exc:
+            raise InputError(f"cannot open the per-vehicle endpoints or --fleet-net {args.fleet_net}: {exc.strerror}") from None
+        fleet.outs.append(endpoints.address)
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
+        if endpoints is not None:
+            endpoints.start()
         fleet.start()
         start = fleet.describe()
         start["report"] = args.report
+        if endpoints is not None:
+            endpoints.attach(fleet.address)
+            start["autopilot"] = endpoints.vehicle_urls()  # drone k's companion: --autopilot autopilot[k]
+            start["fleet_network"] = endpoints.fleet_url()
         print(json.dumps(start), flush=True)
         while not stop.is_set():
             stop.wait(0.1)
@@ -154,6 +191,8 @@ def run(args) -> int:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
         truth = fleet.stop() if fleet._thread is not None else None
+        if endpoints is not None:
+            endpoints.stop()
     report = None if truth is None else truth_report(scenario, truth)
     if report is not None:
         try:
