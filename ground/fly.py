@@ -139,12 +139,12 @@ def fly_mission(bundle, scenario: Scenario | None = None, missions: Missions | N
     t0 = time.monotonic()
     deadline = t0 + wall_budget
     try:
+        (logs / "mission.json").write_text(missions.to_json(s))  # what was flown (replay, plot-flight read it)
         if link == "radio":
             outs = [("127.0.0.1", p) for p in ports] + ([gcs] if gcs is not None else [])
             agent_links = [["--connect", f"udpin:127.0.0.1:{p}"] for p in ports]
         else:
             mission_file = logs / "mission.json"
-            mission_file.write_text(missions.to_json(s))
             for name in [f"drone{k}.tlog" for k in range(s.n_drones)] + ["fleet.tlog"]:
                 (logs / name).unlink(missing_ok=True)
             endpoints = SitlEndpoints(link, s.n_drones, ports, gcs=gcs, tlog_path=logs / "fleet.tlog").start()
@@ -192,8 +192,7 @@ def _fly_simulated(bundle: str, s: Scenario, missions: Missions, seed: int, faul
     runtimes = [load_bundle(bundle, drone=k, scenario=s) for k in range(s.n_drones)]
     for name in [f"drone{k}.{ext}" for k in range(s.n_drones) for ext in ("jsonl", "tlog")] + ["fleet.tlog"]:
         (logs / name).unlink(missing_ok=True)
-    if link != "radio":
-        (logs / "mission.json").write_text(missions.to_json(s))  # what each companion flew (and replay reads)
+    (logs / "mission.json").write_text(missions.to_json(s))  # what was flown (replay and plot-flight read it)
     cfg = AgentConfig(start_at=start_at, max_steps=steps_cap, margin=margin)
     t0 = time.monotonic()
     flight = SimFlight(runtimes, log_dir=logs, config=cfg, missions=missions, seed=seed, faults=faults,

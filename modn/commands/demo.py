@@ -67,4 +67,7 @@ def run(args) -> int:
     print(f"\n[3/3] flying mission seed {args.seed} on a simulated MAVLink fleet at {args.speed:g}x")
     report = fly_mission(out / "bundle", seed=args.seed, speed=args.speed, log_dir=out / "flight")
     print(format_report(report))
+    from ground.plot_flight import plot_flight
+
+    print(f"flight picture: {plot_flight(out / 'flight', out / 'flight' / 'flight.png')}")
     return 0 if report["ok"] else 1
