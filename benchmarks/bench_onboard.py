@@ -1,5 +1,14 @@
 """Onboard decision latency: telemetry in -> command out, over a real loopback UDP socket.
 
+Two link layouts side by side (docs/onboard.md, "Links"):
+* radio: the companion hears every vehicle on one network (``--connect``): the datagram at a
+  step boundary holds every vehicle's telemetry and the task board;
+* autopilot+fleet: the companion hears its own vehicle (``--autopilot``: heartbeat,
+  SYSTEM_TIME, LOCAL_POSITION_NED, BATTERY_STATUS) and its peers over the fleet network
+  (``--fleet``). The peers' relayed positions, batteries and task totals arrive during the
+  step; they are parsed when they arrive (timed apart, per step, in the "fleet parse" column),
+  and the decision's span is the own vehicle's datagram -> command out.
+
 For each scenario, a scripted radio puts one datagram with every vehicle's fresh
 telemetry (LOCAL_POSITION_NED, BATTERY_STATUS, SYSTEM_TIME, heartbeat) and the task board
 into the companion's socket; the clock is then at the next step boundary and the agent's
@@ -144,6 +153,105 @@ def bench_scenario(bundle: Path, decisions: int, rng: np.random.Generator) -> di
             "decisions": decisions}
 
 
+def bench_autopilot(bundle: Path, decisions: int, rng: np.random.Generator) -> dict:
+    """The same decisions with an own-vehicle link and the fleet network."""
+    from mission import sample_missions
+    from onboard.fleetlink import FleetLink
+    from wire.fleetnet import encode_done
+
+    rt = load_bundle(bundle, drone=0)
+    s = rt.scenario
+    missions = sample_missions(s, 1, 0)
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # where the companion publishes to the fleet
+    sink.bind(("127.0.0.1", 0))
+    sink.setblocking(False)
+    link = Link(0, s.n_drones, "udpin:127.0.0.1:0", clock=SimClock(1.0), own_only=True, flag="--autopilot")
+    fleet = FleetLink(0, s, "udpout:127.0.0.1:%d" % sink.getsockname()[1], link, missions.task_xy[0],
+                      missions.lengths[0])
+    vehicle = Radio(link.address, s)
+    peers = [M.MAVLink(None, srcSystem=k + 1, srcComponent=191) for k in range(s.n_drones)]
+    agent = Agent(rt, 0, link, None, AgentConfig(max_steps=10**9, start_at=0.0, setpoints_per_step=1), fleet=fleet)
+    dt = s.step_seconds
+
+    def own(t_s, cell, hj):
+        ms = int(t_s * 1000)
+        north, east = cell_to_ned(s, cell[0], cell[1])
+        msgs = [M.MAVLink_heartbeat_message(2, 3, 0x81 | 0x08, 4, 4, 3), M.MAVLink_system_time_message(0, ms),
+                M.MAVLink_local_position_ned_message(ms, float(north), float(east), -s.altitude_m, 0, 0, 0),
+                M.MAVLink_battery_status_message(0, 0, 0, 0, [65535] * 10, 0, 0, hj, 90)]
+        return b"".join(vehicle._pack(0, m) for m in msgs)
+
+    def fleet_step(t_s, cells, hj, totals):
+        """One step of the fleet network as it arrives: per peer 4 relayed positions, 1 battery, its totals."""
+        ms, out = int(t_s * 1000), []
+        for k in range(1, s.n_drones):
+            mav = peers[k]
+            north, east = cell_to_ned(s, cells[k, 0], cells[k, 1])
+            msgs = [M.MAVLink_local_position_ned_message(ms - 250 * i, float(north), float(east), -s.altitude_m, 0, 0, 0)
+                    for i in range(3, -1, -1)]
+            msgs.append(M.MAVLink_battery_status_message(0, 0, 0, 0, [65535] * 10, -1, -1, hj, 90))
+            if totals:
+                msgs += encode_done(ms, [0] * s.n_tasks)
+            for m in msgs:
+                out.append(m.pack(mav))
+                mav.seq = (mav.seq + 1) % 256
+        return out
+
+    radio_fleet = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    radio_fleet.bind(("127.0.0.1", 0))
+    fleet_addr = fleet.sock.getsockname()
+    # warm up: every peer heard, the own vehicle heard, then straight into the mission
+    base = np.tile(s.base_xy, (s.n_drones, 1))
+    for f in fleet_step(1.0, base, 0, True):
+        radio_fleet.sendto(f, fleet_addr)
+    vehicle.sock.sendto(own(1.0, base[0], 0), link.address)
+    time.sleep(0.02)
+    link.poll(0.1)
+    fleet.poll(0.1)
+    agent.epoch, agent.phase, agent.step = 0.0, Phase.MISSION, 0
+    totals, fleet_parse, frames_fleet = [], [], 0
+    cells_all = rng.integers(0, s.grid_size, size=(decisions, s.n_drones, 2))
+    data = b""
+    for i in range(decisions):
+        t = (i + 1) * dt + 0.01
+        hj = int(rng.integers(0, 50))
+        frames = fleet_step(t, cells_all[i], hj, totals=(i % 4 == 0))
+        frames_fleet = len(frames)
+        for f in frames:
+            radio_fleet.sendto(f, fleet_addr)
+        while not select_ready(fleet.sock):
+            pass
+        time.sleep(0.0005 if s.n_drones < 10 else 0.002)  # let the step's fleet datagrams all land
+        a = time.perf_counter()
+        fleet.poll(0.0)                                    # the peers, as they arrive during the step
+        fleet_parse.append(time.perf_counter() - a)
+        data = own(t, cells_all[i, 0], hj)
+        vehicle.sock.sendto(data, link.address)
+        while not select_ready(link.sock):
+            pass
+        t0 = time.perf_counter()
+        link.poll(0.0)          # telemetry in: the own vehicle's datagram
+        agent.tick()            # world state, encode, Q, shield, command out (and the fleet publication)
+        totals.append(time.perf_counter() - t0)
+        if agent.phase is not Phase.MISSION:
+            raise RuntimeError(f"agent left the mission: {agent.reason}")
+        vehicle.drain()
+        while True:
+            try:
+                sink.recvfrom(65535)
+            except BlockingIOError:
+                break
+    tot = np.array(totals) * 1e3
+    fp = np.array(fleet_parse) * 1e3
+    for x in (link, fleet):
+        x.close()
+    for x in (sink, radio_fleet, vehicle.sock):
+        x.close()
+    return {"scenario": s.name, "drones": s.n_drones, "frames": data.count(b"\xfd"), "fleet_frames": frames_fleet,
+            "p50": float(np.median(tot)), "p90": float(np.percentile(tot, 90)), "p99": float(np.percentile(tot, 99)),
+            "max": float(tot.max()), "fleet_p50": float(np.median(fp)), "decisions": decisions}
+
+
 def select_ready(sock) -> bool:
     import select
 
@@ -163,6 +271,17 @@ def table(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
+def side_by_side(pairs) -> str:
+    out = ["| scenario | drones | radio: frames in | radio p50 ms | radio p99 ms | autopilot+fleet: frames in | "
+           "p50 ms | p99 ms | p99 ratio (new / radio) | fleet frames per step | fleet parse per step (p50 ms) |",
+           "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r, a in pairs:
+        out.append(f"| {r['scenario']} | {r['drones']} | {r['frames']} | {r['p50']:.3f} | {r['p99']:.3f} | "
+                   f"{a['frames']} | {a['p50']:.3f} | {a['p99']:.3f} | {a['p99'] / r['p99']:.2f} | "
+                   f"{a['fleet_frames']} | {a['fleet_p50']:.3f} |")
+    return "\n".join(out)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--decisions", type=int, default=2000, help="decisions timed per scenario (default: 2000)")
@@ -171,10 +290,14 @@ def main() -> int:
     rng = np.random.default_rng(0)
     with tempfile.TemporaryDirectory() as tmp:
         bundles = make_bundles(Path(tmp))
-        rows = [bench_scenario(bundles[n], args.decisions, rng) for n in SCENARIOS]
+        rows, side = [], []
+        for n in SCENARIOS:  # the two layouts interleaved per scenario, so they share the machine's load
+            rows.append(bench_scenario(bundles[n], args.decisions, rng))
+            side.append((rows[-1], bench_autopilot(bundles[n], args.decisions, rng)))
     load = os.getloadavg()
     text = "\n".join([
         table(rows), "",
+        side_by_side(side), "",
         f"{args.decisions} decisions per scenario; position targets sent by the timed decisions: "
         f"{', '.join(str(r['commands']) for r in rows)} (one per decision).",
         f"Machine: {platform.machine()}, Python {platform.python_version()}, numpy {np.__version__}; "
