@@ -63,7 +63,7 @@ class Radio:
         self.sock.setblocking(False)
         self.mavs = [M.MAVLink(None, srcSystem=k + 1, srcComponent=1) for k in range(s.n_drones)]
 
-    def _pack(self, k, msg):
+    def pack(self, k, msg):
         mav = self.mavs[k]
         buf = msg.pack(mav)
         mav.seq = (mav.seq + 1) % 256
@@ -74,13 +74,13 @@ class Radio:
         out = []
         for k in range(s.n_drones):
             north, east = cell_to_ned(s, cells[k, 0], cells[k, 1])
-            out.append(self._pack(k, M.MAVLink_heartbeat_message(2, 3, 0x81 | 0x08, 4, 4, 3)))
-            out.append(self._pack(k, M.MAVLink_system_time_message(0, ms)))
-            out.append(self._pack(k, M.MAVLink_local_position_ned_message(ms, float(north), float(east), -s.altitude_m, 0, 0, 0)))
-            out.append(self._pack(k, M.MAVLink_battery_status_message(0, 0, 0, 0, [65535] * 10, 0, 0, hj, 90)))
+            out.append(self.pack(k, M.MAVLink_heartbeat_message(2, 3, 0x81 | 0x08, 4, 4, 3)))
+            out.append(self.pack(k, M.MAVLink_system_time_message(0, ms)))
+            out.append(self.pack(k, M.MAVLink_local_position_ned_message(ms, float(north), float(east), -s.altitude_m, 0, 0, 0)))
+            out.append(self.pack(k, M.MAVLink_battery_status_message(0, 0, 0, 0, [65535] * 10, 0, 0, hj, 90)))
         if board:
             cells_t = list(s.task_cells or [c for c in range(s.n_cells) if c != s.base_index][: s.n_tasks])
-            out.extend(self._pack(0, m) for m in taskboard.encode(ms, [(c, 3) for c in cells_t]))
+            out.extend(self.pack(0, m) for m in taskboard.encode(ms, [(c, 3) for c in cells_t]))
         return b"".join(out)
 
     def drain(self) -> int:
@@ -179,7 +179,7 @@ def bench_autopilot(bundle: Path, decisions: int, rng: np.random.Generator) -> d
         msgs = [M.MAVLink_heartbeat_message(2, 3, 0x81 | 0x08, 4, 4, 3), M.MAVLink_system_time_message(0, ms),
                 M.MAVLink_local_position_ned_message(ms, float(north), float(east), -s.altitude_m, 0, 0, 0),
                 M.MAVLink_battery_status_message(0, 0, 0, 0, [65535] * 10, 0, 0, hj, 90)]
-        return b"".join(vehicle._pack(0, m) for m in msgs)
+        return b"".join(vehicle.pack(0, m) for m in msgs)
 
     def fleet_step(t_s, cells, hj, totals):
         """One step of the fleet network as it arrives: per peer 4 relayed positions, 1 battery, its totals."""

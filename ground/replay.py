@@ -125,7 +125,7 @@ def replay(tlog, bundle, mission=None, margin: float | None = None) -> dict:
             if fleet is not None:
                 own = link.own
                 if own.image_count >= 0:
-                    fleet.progress.update(own.image_count, own.image_ms / 1000.0, fleet.board.done[k])
+                    fleet.progress.update(own.image_count, own.image_ms / 1000.0, fleet.board, k)
             state = world.observe(link, now)
             d = decide(rt, shield, s, k, state)
             flown = int(round(m.value))

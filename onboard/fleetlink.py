@@ -51,14 +51,25 @@ class MissionBoard:
         self.lengths = [int(v) for v in lengths]
         self.done = np.zeros((s.n_drones, self.count), np.int64)  # per drone, per task: units completed
         self.updated_at: float | None = None
+        self._remaining: dict[int, int] | None = None
 
     def complete(self) -> bool:
         return True
 
+    def credit(self, drone: int, task: int, total: int) -> bool:
+        """Drone ``drone`` has completed ``total`` units of ``task`` (a running total: it never falls)."""
+        if total <= self.done[drone, task]:
+            return False
+        self.done[drone, task] = total
+        self._remaining = None
+        return True
+
     @property
     def remaining(self) -> dict[int, int]:
-        total = self.done.sum(axis=0)
-        return {j: max(0, self.lengths[j] - int(total[j])) for j in range(self.count)}
+        if self._remaining is None:  # read several times per decision, changed a few times per mission
+            total = self.done.sum(axis=0)
+            self._remaining = {j: max(0, self.lengths[j] - int(total[j])) for j in range(self.count)}
+        return self._remaining
 
 
 class OwnProgress:
@@ -77,7 +88,7 @@ class OwnProgress:
             self.sessions.append((now, task))
             del self.sessions[:-64]
 
-    def update(self, image_count: int, stamp_s: float, done_row: np.ndarray) -> bool:
+    def update(self, image_count: int, stamp_s: float, board: "MissionBoard", drone: int) -> bool:
         """Credit a rise of the count to the task captured at ``stamp_s``; True if something changed."""
         if image_count <= self.counted:
             return False
@@ -96,8 +107,8 @@ class OwnProgress:
         if task is None:
             self.unattributed += rise
             return False
-        done_row[task] += rise
-        return True
+        limit = board.lengths[task]
+        return board.credit(drone, task, min(limit, int(board.done[drone, task]) + rise))
 
 
 class FleetLink:
@@ -191,8 +202,7 @@ class FleetLink:
             if j is None or j >= self.board.count or not 0 <= msg.value <= self.board.lengths[j]:
                 self.stats["invalid_values"] += 1
                 return False
-            row = self.board.done[src - 1]
-            row[j] = max(row[j], int(msg.value))  # a running total: it never falls
+            self.board.credit(src - 1, j, int(msg.value))  # a running total: it never falls
             self.board.updated_at = now
         else:
             self.stats["ignored"] += 1
@@ -221,7 +231,7 @@ class FleetLink:
         row = self.board.done[self.drone]
         changed = False
         if own.image_count >= 0:
-            changed = self.progress.update(own.image_count, own.image_ms / 1000.0, row)
+            changed = self.progress.update(own.image_count, own.image_ms / 1000.0, self.board, self.drone)
         if now >= self._next_beat:
             self._next_beat = now + 1.0
             self._send(self.mav.heartbeat_encode(mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID,

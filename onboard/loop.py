@@ -207,7 +207,8 @@ class Agent:
     def _tick_connect(self, now: float) -> None:
         link = self.link
         if self.wall.monotonic() - self._started_wall > self.cfg.connect_timeout_wall_s:
-            self._end(Phase.ABORTED, "no fleet heard")
+            heard = "no fleet heard" if self.fleet is None else f"no heartbeat from the vehicle on {self.link.url}"
+            self._end(Phase.ABORTED, f"{heard} within {self.cfg.connect_timeout_wall_s:g} s")
             return
         if not (link.clock.synced and link.own.heartbeat_at is not None and link.peer is not None):
             return

@@ -11,10 +11,13 @@ from mission import presets
 
 @pytest.fixture(scope="session")
 def trained_bundle(tmp_path_factory):
-    """paper-fixed trained for a bounded budget with `modn train`, exported with `modn export`."""
+    """paper-fixed trained with `modn train`, exported with `modn export`. The budget is in
+    collected transitions, not seconds, so a busy machine trains the same policy (slower), not
+    a worse one; ~60k transitions reach 100 % greedy success here (the time budget only caps it)."""
     root = tmp_path_factory.mktemp("trained")
     run = subprocess.run([sys.executable, "-m", "modn", "train", "--scenario", "paper-fixed", "--out", str(root / "run"),
-                          "--time-budget", "90", "--no-progress", "--json"], capture_output=True, text=True, timeout=400)
+                          "--steps", "60000", "--time-budget", "900", "--no-progress", "--json"],
+                         capture_output=True, text=True, timeout=1000)
     assert run.returncode == 0, run.stderr[-2000:]
     exp = subprocess.run([sys.executable, "-m", "modn", "export", str(root / "run"), "--out", str(root / "bundle")],
                          capture_output=True, text=True, timeout=300)

@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from mission import Action, presets
 from mission.errors import InputError
 from onboard.clock import SimClock
-from onboard.fleetlink import FleetLink, OwnProgress
+from onboard.fleetlink import FleetLink, MissionBoard, OwnProgress
 from onboard.link import Link
 from onboard.transport import open_transport
 from sitl_bridge.clock import ManualClock
@@ -128,13 +128,15 @@ def test_own_units_go_to_the_task_being_captured_at_the_vehicle_stamp():
     s = presets.get("paper-fixed")
     task_xy = np.array([[1, 1], [1, 3], [3, 1], [3, 3]])
     prog = OwnProgress(s, task_xy)
-    row = np.zeros(4, np.int64)
+    board = MissionBoard(s, task_xy, np.array([5, 5, 5, 5]))
+    row = board.done[0]
     dt = s.step_seconds
-    assert not prog.update(0, 0.0, row)  # the count before the first decision is the baseline
+    assert not prog.update(0, 0.0, board, 0)  # the count before the first decision is the baseline
     prog.decided((1, 1), int(Action.EXECUTE), 10.0)
-    assert prog.update(1, 10.0 + 0.9 * dt, row) and row.tolist() == [1, 0, 0, 0]
+    assert prog.update(1, 10.0 + 0.9 * dt, board, 0) and row.tolist() == [1, 0, 0, 0]
     prog.decided((1, 1), int(Action.RIGHT), 10.0 + dt)       # a move: stop capturing
     prog.decided((1, 3), int(Action.EXECUTE), 10.0 + 2 * dt)
     # the last unit at (1, 1), heard only after the next capture began (its stamp is older)
-    assert prog.update(2, 10.0 + 0.95 * dt, row) and row.tolist() == [2, 0, 0, 0]
-    assert prog.update(3, 10.0 + 2.9 * dt, row) and row.tolist() == [2, 1, 0, 0]
+    assert prog.update(2, 10.0 + 0.95 * dt, board, 0) and row.tolist() == [2, 0, 0, 0]
+    assert prog.update(3, 10.0 + 2.9 * dt, board, 0) and row.tolist() == [2, 1, 0, 0]
+    assert board.remaining == {0: 3, 1: 4, 2: 5, 3: 5}
