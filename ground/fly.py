@@ -177,8 +177,13 @@ def fly_mission(bundle, scenario: Scenario | None = None, missions: Missions | N
     wall_s = time.monotonic() - t0
     if fleet is not None and fleet.error is not None:
         raise RuntimeError(f"the simulated fleet failed: {fleet.error!r}")
-    return mission_report(s, truth, summaries, sim, start_at, speed, faults, wall_s, logs, used_margin,
-                          [p.returncode for p in children.procs])
+    report = mission_report(s, truth, summaries, sim, start_at, speed, faults, wall_s, logs, used_margin,
+                            [p.returncode for p in children.procs])
+    if endpoints is not None:  # what the vehicle endpoints could not deliver (a full stream buffer)
+        report["link"] = link
+        report["endpoint_drops"] = [int(getattr(e, "stats", {}).get("dropped_frames", 0))
+                                    for e in endpoints.router.endpoints]
+    return report
 
 
 def _fly_simulated(bundle: str, s: Scenario, missions: Missions, seed: int, faults: str | None,

@@ -73,6 +73,33 @@ class _Splitter:
         return out
 
 
+class _Outbox:
+    """What a byte-stream endpoint (TCP, serial) has not written yet: a full kernel buffer takes
+    part of a write, the rest waits for the next chance, so a frame is never cut (as a UART's
+    transmit buffer). Bounded: past ``limit`` bytes whole new frames are dropped and counted."""
+
+    def __init__(self, stats: Counter, limit: int = 1 << 16) -> None:
+        self.buf, self.stats, self.limit = bytearray(), stats, limit
+
+    def add(self, frames: list[bytes]) -> None:
+        for f in frames:
+            if len(self.buf) + len(f) > self.limit:
+                self.stats["dropped_frames"] += 1
+            else:
+                self.buf += f
+
+    def flush(self, write) -> None:
+        """``write(bytes) -> int`` writes what the kernel takes now (raises BlockingIOError when full)."""
+        while self.buf:
+            try:
+                n = write(bytes(self.buf))
+            except (BlockingIOError, InterruptedError):
+                return
+            if not n:
+                return
+            del self.buf[:n]
+
+
 class UdpEndpoint:
     """Vehicle k on a UDP socket of its own: sends to ``to`` (the companion's udpin) and to whoever
     has sent it something."""
@@ -131,6 +158,7 @@ class TcpEndpoint:
         self.client: socket.socket | None = None
         self.split = _Splitter()
         self.stats: Counter = Counter()
+        self.outbox = _Outbox(self.stats)
 
     def address(self) -> str:
         return "tcp:%s:%d" % self.server.getsockname()[:2]
@@ -141,10 +169,14 @@ class TcpEndpoint:
     def send(self, frames: list[bytes]) -> None:
         if self.client is None:
             return
+        self.outbox.add(frames)
+        self.flush()
+
+    def flush(self) -> None:
+        if self.client is None:
+            return
         try:
-            self.client.sendall(b"".join(frames))
-        except BlockingIOError:
-            self.stats["dropped_frames"] += len(frames)  # a client that does not read: drop, as a radio would
+            self.outbox.flush(self.client.send)
         except OSError:
             self._drop_client()
 
@@ -153,6 +185,7 @@ class TcpEndpoint:
             self.client.close()
         self.client = None
         self.split = _Splitter()
+        self.outbox.buf.clear()  # a new client starts on a frame boundary
 
     def receive(self, ready) -> list[bytes]:
         if self.server in ready:
@@ -196,6 +229,7 @@ class PtyEndpoint:
         self.device = os.ttyname(self.slave)
         self.split = _Splitter()
         self.stats: Counter = Counter()
+        self.outbox = _Outbox(self.stats)
 
     def address(self) -> str:
         return f"{self.device}:57600"
@@ -207,13 +241,19 @@ class PtyEndpoint:
         return [self]
 
     def send(self, frames: list[bytes]) -> None:
-        data = b"".join(frames)
+        self.outbox.add(frames)
+        self.flush()
+
+    def _write(self, data: bytes) -> int:
         try:
-            os.write(self.master, data)
+            return os.write(self.master, data)
         except OSError as exc:
-            if exc.errno not in (errno.EAGAIN, errno.EIO):
-                raise
-            self.stats["dropped_frames"] += len(frames)
+            if exc.errno in (errno.EAGAIN, errno.EIO):  # full, or nobody has the device open yet
+                raise BlockingIOError from None
+            raise
+
+    def flush(self) -> None:
+        self.outbox.flush(self._write)
 
     def receive(self, ready) -> list[bytes]:
         if self not in ready:
@@ -305,6 +345,8 @@ class VehicleRouter:
                     self._log(frames)
                     self._to_gcs(frames)
         for e in self.endpoints:
+            if hasattr(e, "flush"):
+                e.flush()  # what a full stream buffer held back last time
             frames = e.receive(ready)
             if frames:
                 self._log(frames)
@@ -399,8 +441,10 @@ class RouterThread:
         try:
             while not self._stop.is_set():
                 fds = [fd for r in self.routers for fd in r.fds()]
-                ready, _, _ = select.select(fds, [], [], 0.05)
-                if ready:
+                waiting = any(getattr(e, "outbox", None) is not None and e.outbox.buf
+                              for r in self.routers for e in getattr(r, "endpoints", ()))
+                ready, _, _ = select.select(fds, [], [], 0.005 if waiting else 0.05)
+                if ready or waiting:
                     for r in self.routers:
                         r.pump(ready)
         except BaseException as exc:  # surfaced by the owner

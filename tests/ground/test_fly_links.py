@@ -129,7 +129,12 @@ def test_onboard_bad_links_are_one_line_errors(tmp_path, low_battery_bundle):
 @pytest.mark.slow
 @pytest.mark.parametrize("link", ["serial", "tcp"])
 def test_trained_policy_completes_over_serial_and_tcp(tmp_path, trained_bundle, link):
-    p = _modn("fly", "--bundle", str(trained_bundle), "--link", link, "--logs", str(tmp_path), "--json", timeout=300)
+    # at --speed 5 the last unit of a task (credited 0.1 step before the boundary, docs/mavlink.md)
+    # has 57 ms of wall time to cross vehicle -> endpoint -> companion -> fleet network -> peers
+    # before the next decision; at 10 a busy 2-core host sometimes needs longer and a peer decides
+    # one step on the older progress (the flight still completes, a step or three later)
+    p = _modn("fly", "--bundle", str(trained_bundle), "--link", link, "--speed", "5", "--logs", str(tmp_path),
+              "--json", timeout=300)
     r = json.loads(p.stdout)
     assert p.returncode == 0, r
     assert r["completed"] and r["drones_home"] == 4 and r["reserve_violations"] == 0
