@@ -107,7 +107,7 @@ def bench_scenario(bundle: Path, decisions: int, rng: np.random.Generator) -> di
     time.sleep(0.01)
     link.poll(0.1)
     agent.epoch, agent.phase, agent.step = 0.0, Phase.MISSION, 0
-    totals = []
+    totals, cpu = [], []
     targets0 = link.stats["tx_set_position_target_local_ned"]
     cells_all = rng.integers(0, s.grid_size, size=(decisions, s.n_drones, 2))
     for i in range(decisions):
@@ -116,10 +116,11 @@ def bench_scenario(bundle: Path, decisions: int, rng: np.random.Generator) -> di
         radio.sock.sendto(data, link.address)
         while not select_ready(link.sock):
             pass
-        t0 = time.perf_counter()
+        c0, t0 = time.thread_time(), time.perf_counter()
         link.poll(0.0)          # telemetry in: parse every frame of the datagram
         agent.tick()            # world state, encode, Q, shield, command out
         totals.append(time.perf_counter() - t0)
+        cpu.append(time.thread_time() - c0)
         if agent.phase is not Phase.MISSION:
             raise RuntimeError(f"agent left the mission: {agent.reason}")
         radio.drain()
@@ -150,7 +151,14 @@ def bench_scenario(bundle: Path, decisions: int, rng: np.random.Generator) -> di
     return {"scenario": s.name, "drones": s.n_drones, "obs": rt.obs_size, "frames": data.count(b"\xfd"),
             "bytes": len(data), "p50": float(np.median(tot)), "p90": float(np.percentile(tot, 90)),
             "p99": float(np.percentile(tot, 99)), "max": float(tot.max()), "commands": sent, "stages": medians,
-            "decisions": decisions}
+            "decisions": decisions, **_cpu(cpu)}
+
+
+def _cpu(samples) -> dict:
+    """CPU time of the decision's own thread: what it costs without the host's preemptions
+    (on a shared machine the wall-clock p99 is mostly other jobs' time slices)."""
+    c = np.array(samples) * 1e3
+    return {"cpu_p50": float(np.median(c)), "cpu_p99": float(np.percentile(c, 99))}
 
 
 def bench_autopilot(bundle: Path, decisions: int, rng: np.random.Generator) -> dict:
@@ -209,7 +217,7 @@ def bench_autopilot(bundle: Path, decisions: int, rng: np.random.Generator) -> d
     link.poll(0.1)
     fleet.poll(0.1)
     agent.epoch, agent.phase, agent.step = 0.0, Phase.MISSION, 0
-    totals, fleet_parse, frames_fleet = [], [], 0
+    totals, fleet_parse, frames_fleet, cpu = [], [], 0, []
     cells_all = rng.integers(0, s.grid_size, size=(decisions, s.n_drones, 2))
     data = b""
     for i in range(decisions):
@@ -229,10 +237,11 @@ def bench_autopilot(bundle: Path, decisions: int, rng: np.random.Generator) -> d
         vehicle.sock.sendto(data, link.address)
         while not select_ready(link.sock):
             pass
-        t0 = time.perf_counter()
+        c0, t0 = time.thread_time(), time.perf_counter()
         link.poll(0.0)          # telemetry in: the own vehicle's datagram
         agent.tick()            # world state, encode, Q, shield, command out (and the fleet publication)
         totals.append(time.perf_counter() - t0)
+        cpu.append(time.thread_time() - c0)
         if agent.phase is not Phase.MISSION:
             raise RuntimeError(f"agent left the mission: {agent.reason}")
         vehicle.drain()
@@ -249,7 +258,7 @@ def bench_autopilot(bundle: Path, decisions: int, rng: np.random.Generator) -> d
         x.close()
     return {"scenario": s.name, "drones": s.n_drones, "frames": data.count(b"\xfd"), "fleet_frames": frames_fleet,
             "p50": float(np.median(tot)), "p90": float(np.percentile(tot, 90)), "p99": float(np.percentile(tot, 99)),
-            "max": float(tot.max()), "fleet_p50": float(np.median(fp)), "decisions": decisions}
+            "max": float(tot.max()), "fleet_p50": float(np.median(fp)), "decisions": decisions, **_cpu(cpu)}
 
 
 def select_ready(sock) -> bool:
@@ -272,13 +281,15 @@ def table(rows: list[dict]) -> str:
 
 
 def side_by_side(pairs) -> str:
-    out = ["| scenario | drones | radio: frames in | radio p50 ms | radio p99 ms | autopilot+fleet: frames in | "
-           "p50 ms | p99 ms | p99 ratio (new / radio) | fleet frames per step | fleet parse per step (p50 ms) |",
-           "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    out = ["| scenario | drones | radio: frames in | wall p50 ms | wall p99 ms | CPU p50 ms | CPU p99 ms | "
+           "autopilot+fleet: frames in | wall p50 ms | wall p99 ms | CPU p50 ms | CPU p99 ms | CPU p99 ratio (new / radio) "
+           "| fleet frames per step | fleet parse per step (p50 ms) |",
+           "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r, a in pairs:
         out.append(f"| {r['scenario']} | {r['drones']} | {r['frames']} | {r['p50']:.3f} | {r['p99']:.3f} | "
-                   f"{a['frames']} | {a['p50']:.3f} | {a['p99']:.3f} | {a['p99'] / r['p99']:.2f} | "
-                   f"{a['fleet_frames']} | {a['fleet_p50']:.3f} |")
+                   f"{r['cpu_p50']:.3f} | {r['cpu_p99']:.3f} | "
+                   f"{a['frames']} | {a['p50']:.3f} | {a['p99']:.3f} | {a['cpu_p50']:.3f} | {a['cpu_p99']:.3f} | "
+                   f"{a['cpu_p99'] / r['cpu_p99']:.2f} | {a['fleet_frames']} | {a['fleet_p50']:.3f} |")
     return "\n".join(out)
 
 

@@ -229,9 +229,8 @@ class FleetLink:
         network falls silent or comes back."""
         own = self.autopilot.own
         row = self.board.done[self.drone]
-        changed = False
         if own.image_count >= 0:
-            changed = self.progress.update(own.image_count, own.image_ms / 1000.0, self.board, self.drone)
+            self.progress.update(own.image_count, own.image_ms / 1000.0, self.board, self.drone)
         if now >= self._next_beat:
             self._next_beat = now + 1.0
             self._send(self.mav.heartbeat_encode(mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID,
@@ -246,10 +245,18 @@ class FleetLink:
                 0, mavlink2.MAV_BATTERY_FUNCTION_ALL, mavlink2.MAV_BATTERY_TYPE_LIPO, 32767, [65535] * 10, -1, -1,
                 own.energy_consumed_hj, own.battery_remaining_pct, 0, 0, [0] * 4, 0, 0), now)
         totals = row.tolist()
-        if changed or now >= self._next_done or totals != self._done_sent:
+        # a change goes out at once (only the tasks that changed); once a second the nonzero totals
+        # again, so a lost one is repaired: a zero total is every peer's default, and a drone works
+        # on few tasks, so this stays a handful of frames at any fleet size
+        if self._done_sent is None:
+            self._done_sent = [0] * len(totals)
+        due = [j for j, (a, b) in enumerate(zip(totals, self._done_sent)) if a != b]
+        if now >= self._next_done:
             self._next_done = now + 1.0 / DONE_HZ
+            due = [j for j, u in enumerate(totals) if u > 0]
+        if due:
             self._done_sent = totals
-            for m in encode_done(int(now * 1000), totals):
+            for m in encode_done(int(now * 1000), totals, only=due):
                 self._send(m, now)
         return self._silence(now)
 

@@ -7,7 +7,8 @@ needs of its own drone, in standard messages where one fits:
 * LOCAL_POSITION_NED, its vehicle's, re-sent as each new one arrives (the grid cell);
 * BATTERY_STATUS, its vehicle's (``energy_consumed`` in hJ: the battery units);
 * NAMED_VALUE_INT ``D{j}`` = the units of task j this drone has completed (a running total,
-  so a lost message is repaired by the next), at 1 Hz and at once on a change.
+  so a lost message is repaired by the next): at once for a task whose total changed, and at
+  1 Hz for every task with a nonzero total (zero is every receiver's default).
 No standard message carries per-task progress; every other field is the standard one.
 The task list itself is the mission file every companion is given.
 
@@ -39,6 +40,8 @@ def task_of(name: str) -> int | None:
     return None if m is None else int(m.group(1))
 
 
-def encode_done(time_boot_ms: int, done) -> list:
+def encode_done(time_boot_ms: int, done, only=None) -> list:
+    """NAMED_VALUE_INT ``D{j}`` for every task j (or the tasks in ``only``) of the totals ``done``."""
     ms = int(time_boot_ms) & 0xFFFFFFFF
-    return [mavlink.MAVLink_named_value_int_message(ms, done_name(j).encode(), int(u)) for j, u in enumerate(done)]
+    tasks = range(len(done)) if only is None else only
+    return [mavlink.MAVLink_named_value_int_message(ms, done_name(j).encode(), int(done[j])) for j in tasks]
