@@ -152,3 +152,48 @@ def test_trained_replay_agrees_clean_and_lossy(tmp_path, trained_bundle, faults)
     for k in range(4):
         got = replay(tmp_path / f"drone{k}.tlog", trained_bundle)
         assert got["agree"] == got["decisions"] > 0, got["first_divergence"]
+
+
+def test_a_silent_fleet_network_keeps_the_last_peer_state_and_the_shield_decides(tmp_path, low_battery_bundle):
+    from ground.harness import mission_epoch
+    from ground.simflight import SimFlight
+    from onboard.loop import AgentConfig
+    from onboard.runtime import load_bundle
+
+    s = load_bundle(low_battery_bundle).scenario
+    runtimes = [load_bundle(low_battery_bundle, drone=k, scenario=s) for k in range(s.n_drones)]
+    flight = SimFlight(runtimes, log_dir=tmp_path, links="vehicle", tlogs=True,
+                       config=AgentConfig(start_at=mission_epoch(s), max_steps=25))
+    silent_from = mission_epoch(s) + 3 * s.step_seconds
+
+    forward = flight.hub.pump
+
+    def radio_silence(ready=None):  # from then on the fleet network forwards nothing (a mesh radio down)
+        if flight.now() < silent_from:
+            return forward(ready)
+        while True:
+            try:
+                flight.hub.sock.recvfrom(65535)
+            except BlockingIOError:
+                return
+
+    flight.hub.pump = radio_silence
+    summaries, truth, records = flight.run(sim_s=mission_epoch(s) + 25 * s.step_seconds + 200)
+    assert truth["all_home"], truth["drones"]
+    assert "reserve" not in " ".join(truth["violation_counts"]), truth["violation_counts"]
+    for k, recs in enumerate(records):
+        notes = [r["note"] for r in recs if "note" in r]
+        assert "fleet link silent: last peer state kept" in notes
+        decided_after = [r for r in recs if "step" in r and r["t"] > silent_from + 4]
+        assert decided_after and not any(r["reason"].startswith("hold") for r in decided_after)  # it kept deciding
+
+
+def test_the_one_radio_network_still_flies(tmp_path, low_battery_bundle):
+    """--link radio: every companion on the fleet's one network with the task board (--connect)."""
+    p = _modn("fly", "--bundle", str(low_battery_bundle), "--link", "radio", "--max-steps", "3", "--speed", "20",
+              "--logs", str(tmp_path), "--json")
+    r = json.loads(p.stdout)
+    assert r["drones_home"] == 2 and r["reserve_violations"] == 0 and r["simulation"]["steps"] == 3
+    assert all(o["steps_decided"] == 3 for o in r["onboard"])
+    link = json.loads(open(tmp_path / "drone0.jsonl").readlines()[-1])["summary"]["link"]
+    assert link["rx_named_value_int"] > 0  # the task board, heard on the radio network
