@@ -140,3 +140,31 @@ def test_own_units_go_to_the_task_being_captured_at_the_vehicle_stamp():
     assert prog.update(2, 10.0 + 0.95 * dt, board, 0) and row.tolist() == [2, 0, 0, 0]
     assert prog.update(3, 10.0 + 2.9 * dt, board, 0) and row.tolist() == [2, 1, 0, 0]
     assert board.remaining == {0: 3, 1: 4, 2: 5, 3: 5}
+
+
+def test_a_vehicle_that_never_sends_a_heartbeat_is_never_commanded(tmp_path, untrained_bundle):
+    from onboard.loop import Agent, Phase
+    from onboard.runtime import load_bundle
+
+    b = untrained_bundle("tiny")
+    rt = load_bundle(b.path, drone=0)
+    s = rt.scenario
+    clock = ManualClock()
+    link = Link(0, s.n_drones, "udpin:127.0.0.1:0", own_only=True, flag="--autopilot", clock=SimClock(1.0, source=clock))
+    hub = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    hub.bind(("127.0.0.1", 0))
+    fl = FleetLink(0, s, "udpout:127.0.0.1:%d" % hub.getsockname()[1], link, np.array([[0, 0], [0, 2]]),
+                   np.array([3, 3]))
+    agent = Agent(rt, 0, link, None, fleet=fl)
+    try:
+        for _ in range(40):
+            clock.advance(1.0)
+            link.poll(0.0)
+            agent.tick()
+        assert agent.phase is Phase.ABORTED and "no heartbeat from the vehicle on udpin:127.0.0.1:0" in agent.reason
+        sent = [k for k in link.stats if k.startswith("tx_") and k != "tx_no_peer"]
+        assert not sent, sent  # nothing was sent to a vehicle never heard (tx_no_peer counts the refusals)
+    finally:
+        fl.close()
+        link.close()
+        hub.close()
