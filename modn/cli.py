@@ -26,6 +26,8 @@ COMMANDS = {
     "fly": ("fly", "fleet + onboard agents on loopback: the whole mission on one machine"),
     "demo": ("demo", "the main job: train -> export -> fly on a small scenario"),
     "report": ("report", "one self-contained HTML page of a run, demo, bundle, benchmark or study folder"),
+    "replay": ("replay", "rebuild a companion's decisions from its tlog and check them"),
+    "plot-flight": ("plot_flight", "draw a flight's paths, batteries and task progress from its logs"),
 }
 
 
