@@ -21,7 +21,6 @@ component, or with values no scenario allows are counted and dropped.
 from __future__ import annotations
 
 import math
-import select
 import time
 from collections import Counter
 
@@ -35,7 +34,7 @@ from wire.ids import COMPANION_COMPONENT, sysid_of
 from wire.taskboard import message_name
 
 from .link import Link
-from .transport import open_transport
+from .transport import drain, open_transport
 
 #: peers unheard this long (simulated s) -> the fleet network is called silent
 SILENT_S = 3.0
@@ -140,23 +139,7 @@ class FleetLink:
 
     # ------------------------------------------------------------------ receive
     def poll(self, timeout: float = 0.0) -> int:
-        accepted = 0
-        try:
-            ready, _, _ = select.select([self.sock], [], [], max(timeout, 0.0))
-        except (OSError, ValueError):
-            return 0
-        if not ready:
-            return 0
-        for _ in range(256):
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:
-                self.stats["socket_errors"] += 1
-                continue
-            accepted += self.feed(data, addr)
-        return accepted
+        return drain(self.sock, self.feed, self.stats, timeout)
 
     def feed(self, data: bytes, addr=None) -> int:
         now = self.clock.now(time.monotonic())

@@ -14,7 +14,6 @@ frames into typed telemetry and the task board, and sends.
 from __future__ import annotations
 
 import math
-import select
 import socket
 import time
 from collections import Counter
@@ -30,7 +29,7 @@ from wire.signing import load_key, sign_outgoing
 from wire.taskboard import TaskBoard, message_name
 
 from .clock import SimClock
-from .transport import open_transport
+from .transport import drain, open_transport
 
 
 def parse_url(url: str) -> tuple[str, int]:
@@ -121,23 +120,7 @@ class Link:
     # ------------------------------------------------------------------ receive
     def poll(self, timeout: float = 0.0, max_datagrams: int = 256) -> int:
         """Read every waiting datagram (waiting up to ``timeout`` s for the first). Returns frames accepted."""
-        accepted = 0
-        try:
-            ready, _, _ = select.select([self.sock], [], [], max(timeout, 0.0))
-        except (OSError, ValueError):
-            return 0
-        if not ready:
-            return 0
-        for _ in range(max_datagrams):
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:  # e.g. ICMP port unreachable surfaced on a UDP socket
-                self.stats["socket_errors"] += 1
-                continue
-            accepted += self.feed(data, addr)
-        return accepted
+        return drain(self.sock, self.feed, self.stats, timeout, max_datagrams)
 
     def feed(self, data: bytes, addr=None) -> int:
         """Parse one datagram; every bad byte or frame is counted and dropped. Returns frames accepted."""

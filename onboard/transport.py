@@ -16,6 +16,7 @@ from __future__ import annotations
 import errno
 import fcntl
 import os
+import select
 import socket
 import termios
 import time
@@ -224,3 +225,26 @@ def open_transport(url: str, flag: str, kinds=tuple(Kind), reply_all: bool = Fal
     if address.kind is Kind.TCP:
         return TcpTransport(address, flag)
     return UdpTransport(address, flag, reply_all=reply_all)
+
+
+def drain(sock, feed, stats, timeout: float = 0.0, max_datagrams: int = 256) -> int:
+    """Wait up to ``timeout`` s for ``sock`` to be readable, then hand every waiting datagram
+    (or stream chunk) to ``feed(data, addr)``; returns the frames it accepted. A socket error
+    (e.g. ICMP port unreachable surfaced on a UDP socket) is counted in ``stats``, not raised."""
+    accepted = 0
+    try:
+        ready, _, _ = select.select([sock], [], [], max(timeout, 0.0))
+    except (OSError, ValueError):
+        return 0
+    if not ready:
+        return 0
+    for _ in range(max_datagrams):
+        try:
+            data, addr = sock.recvfrom(65535)
+        except (BlockingIOError, InterruptedError):
+            break
+        except OSError:
+            stats["socket_errors"] += 1
+            continue
+        accepted += feed(data, addr)
+    return accepted
