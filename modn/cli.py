@@ -15,6 +15,7 @@ COMMANDS = {
     "evaluate": ("evaluate", "greedy evaluation of a training run"),
     "plot": ("plot", "plot training curves of runs"),
     "reproduce": ("reproduce", "run one of the paper's studies"),
+    "sweep": ("sweep", "a grid over scenario fields or hyperparameters, like a study"),
     "export": ("export", "export a training run to a self-describing bundle"),
     "bench": ("bench", "inference latency and energy against the battery budget"),
     "sitl": ("sitl", "run a simulated MAVLink fleet on loopback"),

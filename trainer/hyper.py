@@ -53,6 +53,8 @@ class Hyper:
     eval_missions: int = _h(100, "held-out missions of every periodic greedy evaluation")
     final_eval_missions: int = _h(500, "held-out missions of the final greedy evaluation (eval.json)")
     eval_every_s: float = _h(10.0, "seconds of training between periodic greedy evaluations")
+    eval_every_steps: int | None = _h(None, "collected transitions between periodic greedy evaluations; replaces eval-every-s, "
+                                            "so a run with a --steps budget is bit-deterministic (docs/reproduction.md)")
     checkpoint_every_s: float = _h(60.0, "seconds of training between checkpoints")
     keep_best: bool = _h(True, "hand out (checkpoint, export, eval.json) the snapshot that did best on the validation missions")
     stop_success: float | None = _h(None, "stop early once a greedy validation evaluation reaches this success rate (with --stop-steps)")
@@ -93,6 +95,8 @@ class Hyper:
             fail("hidden", "must be one or more positive layer widths, e.g. 64,64")
         if self.buffer_size < self.batch_size * self.psi:
             fail("buffer_size", f"must hold at least batch-size * psi = {self.batch_size * self.psi} transitions")
+        if self.eval_every_steps is not None and (isinstance(self.eval_every_steps, bool) or self.eval_every_steps < 1):
+            fail("eval_every_steps", "must be an integer >= 1")
         for name in ("eval_every_s", "checkpoint_every_s"):
             if not getattr(self, name) > 0:
                 fail(name, "must be > 0")
@@ -124,7 +128,7 @@ class Hyper:
 
 
 #: fields that only steer evaluation and bookkeeping: a resumed run may change them.
-RUN_CONTROL = ("keep_best", "eval_missions", "final_eval_missions", "eval_every_s", "checkpoint_every_s", "stop_success", "stop_steps")
+RUN_CONTROL = ("keep_best", "eval_missions", "final_eval_missions", "eval_every_s", "eval_every_steps", "checkpoint_every_s", "stop_success", "stop_steps")
 
 
 PROFILES: dict[str, Hyper] = {
@@ -168,9 +172,9 @@ def add_hyper_args(p: argparse.ArgumentParser) -> None:
     fast, paper = PROFILES["fast"], PROFILES["paper"]
     for f in dataclasses.fields(Hyper):
         flag = "--" + f.name.replace("_", "-")
-        kind = {"int": int, "float": float, "bool": _parse_bool, "str": str, "tuple[int, ...]": _parse_hidden}.get(str(f.type), _optional_float)
+        kind = {"int": int, "int | None": int, "float": float, "bool": _parse_bool, "str": str, "tuple[int, ...]": _parse_hidden}.get(str(f.type), _optional_float)
         show = lambda v: ",".join(map(str, v)) if isinstance(v, tuple) else v  # noqa: E731
-        metavar = {"int": "N", "bool": "BOOL", "str": "MODE", "tuple[int, ...]": "W,W"}.get(str(f.type), "X")
+        metavar = {"int": "N", "int | None": "N", "bool": "BOOL", "str": "MODE", "tuple[int, ...]": "W,W"}.get(str(f.type), "X")
         g.add_argument(flag, dest=f.name, type=kind, default=None, metavar=metavar,
                        help=f"{f.metadata['doc']} (default: {show(getattr(fast, f.name))} [{show(getattr(paper, f.name))}])")
 

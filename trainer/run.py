@@ -104,8 +104,9 @@ def _check_resume_hyper(saved: Hyper, given: dict) -> Hyper:
 
 
 def train(run_dir: str | os.PathLike, scenario: Scenario | None, hyper: Hyper | None, budget: Budget,
-          resume: bool = False, given_hyper: dict | None = None, progress: bool = True) -> dict:
-    """Train (or resume) a run; returns a summary dict. See the module doc for the layout."""
+          resume: bool = False, given_hyper: dict | None = None, progress: bool = True, tensorboard: bool = False) -> dict:
+    """Train (or resume) a run; returns a summary dict. See the module doc for the layout.
+    ``tensorboard`` also logs every metrics row and validation to RUN_DIR/tensorboard (docs/trainer.md)."""
     run_dir = Path(run_dir)
     ckpt_file = run_dir / "checkpoints" / LATEST
     if resume:
@@ -138,6 +139,9 @@ def train(run_dir: str | os.PathLike, scenario: Scenario | None, hyper: Hyper | 
         metrics = MetricsFile(run_dir / "metrics.csv", keep_rows=int(st["metrics_rows"]))
     else:
         metrics = MetricsFile(run_dir / "metrics.csv")
+    from .tensorboard_log import open_log
+
+    board = open_log(run_dir, tensorboard)
 
     def provenance(wall: float, test_eval: dict | None) -> dict:
         return {"run_dir": str(run_dir.resolve()), "seed": hyper.seed, "env_steps": trainer.transitions,
@@ -161,11 +165,19 @@ def train(run_dir: str | os.PathLike, scenario: Scenario | None, hyper: Hyper | 
               "wall_time_s": round(wall(), 3), "env_steps": trainer.transitions}
         best.offer(trainer, ev)
         validations.append(ev)
+        board.validation(ev)
         return ev
 
     start = time.monotonic()
     wall = lambda: wall_before + time.monotonic() - start  # noqa: E731
-    next_eval = wall() + hyper.eval_every_s
+    # by collected transitions when eval_every_steps is set (at its multiples, so a resumed run keeps
+    # the schedule of an unbroken one): the validations, and so the handed-out snapshot, then do not
+    # depend on the machine's speed (docs/reproduction.md, "Determinism")
+    by_steps = hyper.eval_every_steps is not None
+    every = hyper.eval_every_steps if by_steps else hyper.eval_every_s
+    clock = (lambda: trainer.transitions) if by_steps else wall
+    after = (lambda: (trainer.transitions // every + 1) * every) if by_steps else (lambda: wall() + every)
+    next_eval = after()
     next_ckpt = wall() + hyper.checkpoint_every_s
     pending_greedy, stop_reason, quality_at = None, None, None
     bar = _progress_bar(progress, budget, trainer, wall())
@@ -186,14 +198,15 @@ def train(run_dir: str | os.PathLike, scenario: Scenario | None, hyper: Hyper | 
                 row = window.row(trainer.episodes, trainer.transitions, trainer.updates, trainer.epsilon, wall(),
                                  pending_greedy)
                 metrics.append(row)
+                board.row(row)
                 pending_greedy = None
                 window = EpisodeWindow()
                 if bar is not None:
                     bar.set_postfix(success=f"{row['success_rate']:.2f}", steps=f"{row['mean_steps']:.1f}",
                                     eps=f"{trainer.epsilon:.3f}", greedy=_greedy_text(last_eval), refresh=False)
-            if wall() >= next_eval:
+            if clock() >= next_eval:
                 last_eval = pending_greedy = validate()
-                next_eval = wall() + hyper.eval_every_s
+                next_eval = after()
                 if _quality_reached(hyper, last_eval):
                     quality_at = last_eval
                     stop_reason = "quality"
@@ -205,6 +218,7 @@ def train(run_dir: str | os.PathLike, scenario: Scenario | None, hyper: Hyper | 
                 _advance(bar, budget, trainer, wall())
     if bar is not None:
         bar.close()
+    board.close()
 
     summary = {"run_dir": str(run_dir), "stop": stop_reason, "env_steps": trainer.transitions,
                "episodes": trainer.episodes, "updates": trainer.updates, "wall_time_s": round(wall(), 3),

@@ -2,9 +2,11 @@
 a results table (Markdown + JSON) and plots.
 
 Every variant trains with the ``fast`` profile (``wide`` for random task cells) plus the variant's own change (the
-paper's profile needs days here), for a wall-clock budget per run and several seeds.
-A run that already finished (its eval.json exists) is reused, so an interrupted study
-picks up where it stopped.
+paper's profile needs days here), for a budget per run (wall-clock seconds, or collected
+transitions, which make the results independent of the machine) and several seeds.
+Each (variant, seed) training is a task (trainer/study_task.py) run here or on Ray workers
+(trainer/distributed.py). A run that already finished (its eval.json exists) is reused,
+so an interrupted study picks up where it stopped.
 """
 from __future__ import annotations
 
@@ -19,7 +21,8 @@ import numpy as np
 from mission import Scenario, presets
 
 from .hyper import PROFILES
-from .run import Budget, train, write_json
+from .run import Budget, write_json
+from .study_task import RunSpec
 
 
 @dataclass(frozen=True)
@@ -106,34 +109,57 @@ def _check_reusable(run_dir: Path, scenario: Scenario) -> None:
                          "use another --out or move it away")
 
 
-def run_study(study: Study, out: str | os.PathLike, seeds: int, budget_s: float, eval_missions: int,
-              progress: bool = True, log=print, scenario_changes: tuple[str, ...] | list[str] = ()) -> dict:
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    rows = []
+#: periodic validations of a run with a --steps budget (a time-budgeted run validates every 10 s)
+VALIDATIONS_PER_RUN = 12
+
+
+def plan_runs(study: Study, out: Path, seeds: int, budget: Budget, eval_missions: int) -> list[RunSpec]:
+    """Every (variant, seed) training of a study as a task; the variant fixes the reward mode."""
+    specs = []
     for v in study.variants:
-        evals, windows = [], []
+        profile = "fast" if v.scenario.task_cells is not None else "wide"
         for seed in range(seeds):
-            run_dir = out / "runs" / _safe(v.name) / f"seed{seed}"
-            profile = "fast" if v.scenario.task_cells is not None else "wide"
             hyper = dataclasses.replace(PROFILES[profile], seed=seed, eval_missions=min(eval_missions, 100),
                                         final_eval_missions=eval_missions, **v.hyper_changes)
-            if (run_dir / "config.json").is_file():
-                _check_reusable(run_dir, v.scenario)
-            if (run_dir / "eval.json").is_file():
-                log(f"[{study.name}] {v.name} seed {seed}: done before, reusing {run_dir}")
-            else:
-                if (run_dir / "checkpoints" / "latest.pt").is_file():  # interrupted: continue it
-                    train(run_dir, None, None, Budget(time_s=budget_s), resume=True, progress=progress)
-                else:
-                    train(run_dir, v.scenario, hyper, Budget(time_s=budget_s), progress=progress)
-            ev = json.loads((run_dir / "eval.json").read_text())
-            log(f"[{study.name}] {v.name} seed {seed}: greedy {100 * ev['success_rate']:.0f} % / {ev['mean_steps']:.1f} steps")
-            evals.append(ev)
-            windows.append(_last_window_success(run_dir))
-        rows.append(_row(v, evals, windows))
+            if budget.env_steps is not None:  # validate by transitions: the result must not depend on speed
+                hyper = dataclasses.replace(hyper, eval_every_steps=max(1, budget.env_steps // VALIDATIONS_PER_RUN))
+            run_dir = (out / "runs" / _safe(v.name) / f"seed{seed}").resolve()
+            specs.append(RunSpec(study.name, v.name, seed, str(run_dir), v.scenario, hyper, budget))
+    return specs
+
+
+def run_study(study: Study, out: str | os.PathLike, seeds: int, budget_s: float | None, eval_missions: int,
+              progress: bool = True, log=print, scenario_changes: tuple[str, ...] | list[str] = (),
+              steps: int | None = None, runner=None) -> dict:
+    """Train what is not trained yet (on ``runner``: this process by default, or Ray workers,
+    trainer/distributed.py), then gather every run into results.json, results.md and plots."""
+    from .distributed import SerialRunner
+
+    out = Path(out)
+    budget = Budget(time_s=budget_s, env_steps=steps)
+    specs = plan_runs(study, out, seeds, budget, eval_missions)
+    for spec in specs:  # refuse a directory of another scenario before training anything
+        if (Path(spec.run_dir) / "config.json").is_file():
+            _check_reusable(Path(spec.run_dir), spec.scenario)
+    out.mkdir(parents=True, exist_ok=True)
+    todo = [s for s in specs if not (Path(s.run_dir) / "eval.json").is_file()]
+    for spec in specs:
+        if spec not in todo:
+            log(f"[{study.name}] {spec.label}: done before, reusing {spec.run_dir}")
+    runner = runner or SerialRunner(progress)
+    for n, (spec, result) in enumerate(runner.run(todo), 1):
+        ev = result["eval"]
+        retried = f", attempt {result['attempts']}" if result["attempts"] > 1 else ""
+        log(f"[{study.name}] {n}/{len(todo)} {spec.label} ({spec.scenario.reward_mode}): greedy "
+            f"{100 * ev['success_rate']:.0f} % / {ev['mean_steps']:.1f} steps, {ev['env_steps']} env steps, "
+            f"{ev['wall_time_s']:.0f} s on {result['host']}{retried}")
+    rows = []
+    for v in study.variants:
+        dirs = [Path(s.run_dir) for s in specs if s.variant == v.name]
+        evals = [json.loads((d / "eval.json").read_text()) for d in dirs]
+        rows.append(_row(v, evals, [_last_window_success(d) for d in dirs]))
     doc = {"study": study.name, "title": study.title, "seeds": seeds, "budget_s_per_run": budget_s,
-           "scenario_changes": list(scenario_changes),
+           "env_steps_per_run": steps, "scenario_changes": list(scenario_changes),
            "eval_missions": eval_missions, "profiles": {k: PROFILES[k].to_dict() for k in ("fast", "wide")}, "rows": rows}
     write_json(out / "results.json", doc)
     tmp = out / ".results.md.tmp"
@@ -141,6 +167,16 @@ def run_study(study: Study, out: str | os.PathLike, seeds: int, budget_s: float,
     os.replace(tmp, out / "results.md")
     _plots(study, out)
     return doc
+
+
+def budget_text(doc: dict) -> str:
+    """'120 s', '20000 collected transitions' or both, of a results.json."""
+    parts = []
+    if doc.get("env_steps_per_run") is not None:
+        parts.append(f"{doc['env_steps_per_run']} collected transitions")
+    if doc.get("budget_s_per_run") is not None:
+        parts.append(f"{doc['budget_s_per_run']:g} s")
+    return " or ".join(parts) + (" (whichever came first)" if len(parts) > 1 else "")
 
 
 def _mean_std(values: list[float]) -> dict:
@@ -172,7 +208,7 @@ def _row(v: Variant, evals: list[dict], windows: list[float]) -> dict:
 def results_markdown(doc: dict) -> str:
     lines = [f"# {doc['title']}", "",
              f"Greedy evaluation on {doc['eval_missions']} held-out missions, mean ± std over {doc['seeds']} seed(s), "
-             f"{doc['budget_s_per_run']:g} s of training per run (profile `fast` for fixed task cells, `wide` for random "
+             f"{budget_text(doc)} of training per run (profile `fast` for fixed task cells, `wide` for random "
              "ones, plus the variant's change). "
              "Random play and the planner fly the same missions; failed missions count the 600-step cap. "
              "Training-window success is the paper's own metric: the last window of training episodes, with exploration."

@@ -29,6 +29,10 @@ def add_arguments(p) -> None:
     b.add_argument("--episodes", type=int, default=None, metavar="N", help="training missions (episodes)")
     b.add_argument("--steps", type=int, default=None, metavar="N", help="collected transitions (env steps over all parallel missions)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--tensorboard", action="store_true",
+                   help="also log the metrics and validations to RUN_DIR/tensorboard (needs the tensorboard package)")
+    p.add_argument("--export", default=None, metavar="BUNDLE_DIR",
+                   help="then export the run to BUNDLE_DIR, only if training finished and the parity check passes")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     add_hyper_args(p)
 
@@ -50,11 +54,15 @@ def run(args) -> int:
     budget = Budget(time_s=args.time_budget, episodes=args.episodes, env_steps=args.steps) \
         if (args.time_budget, args.episodes, args.steps) != (None, None, None) else Budget(time_s=60.0)
     scenario = scenario_for(args)
+    if args.export is not None:
+        _check_export_target(args.export)  # before training, not after it
+    if args.tensorboard:
+        _check_tensorboard()  # fail now, not after the first metrics row
     if args.resume:
         if args.profile is not None:
             raise ValueError("--profile cannot change on --resume (the run keeps its hyperparameters)")
         summary = train(args.out, scenario, None, budget, resume=True, given_hyper=given_hyper(args),
-                        progress=not args.no_progress)
+                        progress=not args.no_progress, tensorboard=args.tensorboard)
     else:
         if scenario is None:
             args.scenario = "paper-fixed"
@@ -63,12 +71,39 @@ def run(args) -> int:
             print(f"note: {scenario.name} has random task cells; on the paper's state the networks learn them slowly "
                   "(docs/trainer.md, Results). --set reach_features=true adds the encoder's reach segment.",
                   file=sys.stderr)
-        summary = train(args.out, scenario, hyper_from_args(args), budget, progress=not args.no_progress)
+        summary = train(args.out, scenario, hyper_from_args(args), budget, progress=not args.no_progress,
+                        tensorboard=args.tensorboard)
     if args.json:
         print(json.dumps({k: v for k, v in summary.items() if k != "validations"}))
     else:
         print(format_summary(summary))
-    return 130 if summary["stop"] in ("SIGINT", "SIGTERM") else 0
+    if summary["stop"] in ("SIGINT", "SIGTERM"):
+        if args.export is not None:
+            print(f"not exported: training was interrupted; --resume it, then export {args.out}", file=sys.stderr)
+        return 130
+    if args.export is not None:
+        from export.bundle_writer import export_run
+
+        from modn.commands.export import summary as export_summary
+
+        manifest = export_run(args.out, args.export)  # writes nothing unless parity passes
+        print(export_summary(args.export, manifest))
+    return 0
+
+
+def _check_export_target(path: str) -> None:
+    from pathlib import Path
+
+    target = Path(path)
+    if target.exists() and (not target.is_dir() or any(target.iterdir())):
+        raise ValueError(f"--export {path}: already exists and is not an empty directory; choose another BUNDLE_DIR")
+
+
+def _check_tensorboard() -> None:
+    try:
+        import tensorboard  # noqa: F401  (torch.utils.tensorboard needs it)
+    except ImportError:
+        raise ValueError("--tensorboard needs the tensorboard package: pip install -e '.[tensorboard]'") from None
 
 
 def format_summary(summary: dict) -> str:
