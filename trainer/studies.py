@@ -152,7 +152,7 @@ def run_study(study: Study, out: str | os.PathLike, seeds: int, budget_s: float 
         retried = f", attempt {result['attempts']}" if result["attempts"] > 1 else ""
         log(f"[{study.name}] {n}/{len(todo)} {spec.label} ({spec.scenario.reward_mode}): greedy "
             f"{100 * ev['success_rate']:.0f} % / {ev['mean_steps']:.1f} steps, {ev['env_steps']} env steps, "
-            f"{ev['wall_time_s']:.0f} s on {result['host']}{retried}")
+            f"{ev['wall_time_s']:.0f} s ({result['cpu_s']:.0f} CPU s) on {result['host']}{retried}")
     rows = []
     for v in study.variants:
         dirs = [Path(s.run_dir) for s in specs if s.variant == v.name]
