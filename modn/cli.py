@@ -16,6 +16,7 @@ COMMANDS = {
     "plot": ("plot", "plot training curves of runs"),
     "reproduce": ("reproduce", "run one of the paper's studies"),
     "sweep": ("sweep", "a grid over scenario fields or hyperparameters, like a study"),
+    "figures": ("figures", "render a reproduced study's figures from its results.json"),
     "export": ("export", "export a training run to a self-describing bundle"),
     "bench": ("bench", "inference latency and energy against the battery budget"),
     "sitl": ("sitl", "run a simulated MAVLink fleet on loopback"),

@@ -1,0 +1,18 @@
+"""Render the reproduction's figures from studies' results.json files (docs/reproduction.md):
+success and steps per variant, steps against fleet size K (density), individual against shared
+reward against grid size N (reward, grid). Reads results.json only, so it runs on the
+summaries committed in docs/reproduction/ without the training runs."""
+from __future__ import annotations
+
+
+def add_arguments(p) -> None:
+    p.add_argument("results", nargs="+", metavar="RESULTS", help="a study's results.json (or its directory)")
+    p.add_argument("--out", required=True, metavar="DIR", help="directory for the PNG files")
+
+
+def run(args) -> int:
+    from trainer.study_figures import render
+
+    for path in render(args.results, args.out):
+        print(f"wrote {path}")
+    return 0

@@ -1,0 +1,42 @@
+"""`modn figures`: the reproduction's figures from results.json alone."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from modn.cli import main
+
+
+def row(variant: str, reward: str, success: float, steps: float) -> dict:
+    ms = lambda m: {"mean": m, "std": 0.1 * m, "values": [m]}  # noqa: E731
+    return {"variant": variant, "reward_mode": reward, "success": ms(success), "steps": ms(steps),
+            "random": {"success_rate": 0.8, "mean_steps": 300.0}, "planner": {"success_rate": 1.0, "mean_steps": 8.0}}
+
+
+def results(tmp_path, study: str, rows: list[dict]):
+    path = tmp_path / study / "results.json"
+    path.parent.mkdir()
+    path.write_text(json.dumps({"study": study, "title": study, "seeds": 3, "budget_s_per_run": None,
+                                "env_steps_per_run": 60000, "eval_missions": 500, "rows": rows}))
+    return path
+
+
+def test_every_figure_the_results_support(tmp_path, capsys):
+    density = results(tmp_path, "density", [row("K=2", "individual", 1.0, 9.0), row("K=4", "individual", 0.9, 20.0)])
+    reward = results(tmp_path, "reward", [row(f"N={n} {m}", m, 1.0 if m == "individual" else 0.5, 10.0 * n)
+                                          for n in (5, 6) for m in ("individual", "shared")])
+    assert main(["figures", str(density), str(reward.parent), "--out", str(tmp_path / "fig")]) == 0
+    names = sorted(p.name for p in (tmp_path / "fig").iterdir())
+    assert names == ["density-steps-vs-K.png", "density-variants.png", "reward-variants.png", "reward-vs-N.png"]
+    assert all((tmp_path / "fig" / n).stat().st_size > 10_000 for n in names)
+    assert capsys.readouterr().out.count("wrote ") == 4
+
+
+def test_a_file_that_is_not_results_is_refused_before_drawing(tmp_path, capsys):
+    good = results(tmp_path, "density", [row("K=2", "individual", 1.0, 9.0)])
+    (tmp_path / "bad.json").write_text("[1, 2]")
+    with pytest.raises(SystemExit) as exc:
+        main(["figures", str(good), str(tmp_path / "bad.json"), "--out", str(tmp_path / "fig")])
+    assert exc.value.code == 2 and "not a study's results.json" in capsys.readouterr().err
+    assert not (tmp_path / "fig").exists()

@@ -1,0 +1,119 @@
+"""Figures of a reproduced study, drawn from its results.json alone (docs/reproduction.md):
+
+* ``STUDY-variants.png``: learned greedy success and steps per variant (mean ± std over seeds),
+  random play and the planner on the same missions beside each bar — the paper's bar figures;
+* ``density-steps-vs-K.png``: mean steps against fleet size K (the density study);
+* ``reward-vs-N.png``: individual against shared reward, success and steps against grid size N
+  (the reward study, or the grid study alone).
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+from pathlib import Path
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def load_results(path: str | os.PathLike) -> dict:
+    p = Path(path)
+    if p.is_dir():
+        p = p / "results.json"
+    try:
+        doc = json.loads(p.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{path}: not a study's results.json ({exc})") from None
+    if not isinstance(doc, dict) or "rows" not in doc or "study" not in doc:
+        raise ValueError(f"{path}: not a study's results.json (no study or rows)")
+    return doc
+
+
+def _budget(doc: dict) -> str:
+    from .studies import budget_text
+
+    return f"{doc['seeds']} seed(s), {budget_text(doc)} per run, {doc['eval_missions']} test missions"
+
+
+def variants_figure(doc: dict, out: Path) -> Path:
+    plt = _plt()
+    rows = doc["rows"]
+    x = range(len(rows))
+    fig, axes = plt.subplots(2, 1, figsize=(max(6.0, 0.7 * len(rows) + 2), 6.5), sharex=True)
+    for ax, key, base_key, scale, label in ((axes[0], "success", "success_rate", 100, "greedy success (%)"),
+                                            (axes[1], "steps", "mean_steps", 1, "mean steps (failed = cap)")):
+        ax.bar(x, [scale * r[key]["mean"] for r in rows], yerr=[scale * r[key]["std"] for r in rows],
+               color="tab:blue", alpha=0.8, capsize=3, label="modn (mean ± std over seeds)")
+        ax.plot(x, [scale * r["random"][base_key] for r in rows], "v", color="tab:red", label="random play")
+        ax.plot(x, [scale * r["planner"][base_key] for r in rows], "^", color="tab:green", label="planner")
+        ax.set_ylabel(label)
+        ax.grid(axis="y", alpha=0.3)
+    axes[1].set_yscale("log")
+    axes[1].set_xticks(list(x), [r["variant"] for r in rows], rotation=45, ha="right")
+    axes[0].legend(fontsize=8)
+    axes[0].set_title(f"{doc['title']}\n{_budget(doc)}", fontsize=9)
+    fig.tight_layout()
+    path = out / f"{doc['study']}-variants.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _by_number(rows: list[dict], letter: str) -> dict[str, list[tuple[int, dict]]]:
+    """'K=4' / 'N=6 shared' -> {reward_mode: [(number, row), ...]} sorted by number."""
+    out: dict[str, list[tuple[int, dict]]] = {}
+    for r in rows:
+        m = re.match(rf"{letter}=(\d+)", r["variant"])
+        if m:
+            out.setdefault(r["reward_mode"], []).append((int(m.group(1)), r))
+    return {k: sorted(v, key=lambda t: t[0]) for k, v in out.items()}
+
+
+def against_figure(doc: dict, out: Path, letter: str, name: str, xlabel: str) -> Path | None:
+    series = _by_number(doc["rows"], letter)
+    if not series:
+        return None
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, key, base_key, scale, label in ((axes[0], "success", "success_rate", 100, "greedy success (%)"),
+                                            (axes[1], "steps", "mean_steps", 1, "mean steps (failed = cap)")):
+        for mode, points in series.items():
+            ns = [n for n, _ in points]
+            ax.errorbar(ns, [scale * r[key]["mean"] for _, r in points], yerr=[scale * r[key]["std"] for _, r in points],
+                        marker="o", capsize=3, label=f"modn, {mode} reward")
+        first = next(iter(series.values()))
+        ns = [n for n, _ in first]
+        ax.plot(ns, [scale * r["random"][base_key] for _, r in first], "v--", color="tab:red", label="random play")
+        ax.plot(ns, [scale * r["planner"][base_key] for _, r in first], "^--", color="tab:green", label="planner")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(label)
+        ax.set_xticks(ns)
+        ax.grid(alpha=0.3)
+    axes[1].set_yscale("log")
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"{doc['title']} ({_budget(doc)})", fontsize=9)
+    fig.tight_layout()
+    path = out / name
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def render(results: list[str | os.PathLike], out: str | os.PathLike) -> list[Path]:
+    """Every figure the given results.json files support, into ``out``."""
+    docs = [load_results(r) for r in results]  # all read before anything is drawn
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    made = []
+    for doc in docs:
+        made.append(variants_figure(doc, out))
+        if doc["study"] == "density":
+            made.append(against_figure(doc, out, "K", "density-steps-vs-K.png", "fleet size K (drones)"))
+        if doc["study"] in ("reward", "grid"):
+            made.append(against_figure(doc, out, "N", f"{doc['study']}-vs-N.png", "grid size N"))
+    return [m for m in made if m is not None]
