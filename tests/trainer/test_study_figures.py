@@ -40,3 +40,19 @@ def test_a_file_that_is_not_results_is_refused_before_drawing(tmp_path, capsys):
         main(["figures", str(good), str(tmp_path / "bad.json"), "--out", str(tmp_path / "fig")])
     assert exc.value.code == 2 and "not a study's results.json" in capsys.readouterr().err
     assert not (tmp_path / "fig").exists()
+
+
+def test_claim_tables_give_the_paper_number_beside_modn_and_a_verdict(tmp_path, capsys):
+    reward = results(tmp_path, "reward", [row("N=5 individual", "individual", 1.0, 10.0), row("N=5 shared", "shared", 0.4, 300.0),
+                                          row("N=6 individual", "individual", 0.5, 90.0)])
+    for r in json.loads(reward.read_text())["rows"]:
+        assert "train_window_success" not in r
+    doc = json.loads(reward.read_text())
+    for r in doc["rows"]:
+        r["train_window_success"] = {"mean": 0.9, "std": 0.0, "values": [0.9]}
+    reward.write_text(json.dumps(doc))
+    assert main(["figures", str(reward), "--out", str(tmp_path / "fig"), "--tables"]) == 0
+    lines = {line.split(" | ")[0]: line for line in capsys.readouterr().out.splitlines() if line.startswith("| N=")}
+    assert lines["| N=5 individual"].endswith("| met |") and "close to 100 %" in lines["| N=5 individual"]
+    assert lines["| N=5 shared"].endswith("| shared below individual by 60 points |")
+    assert lines["| N=6 individual"].endswith("| not met at this budget |") and "80 %, 300 steps" in lines["| N=6 individual"]
