@@ -106,7 +106,7 @@ def _check_resume_hyper(saved: Hyper, given: dict) -> Hyper:
 def train(run_dir: str | os.PathLike, scenario: Scenario | None, hyper: Hyper | None, budget: Budget,
           resume: bool = False, given_hyper: dict | None = None, progress: bool = True, tensorboard: bool = False) -> dict:
     """Train (or resume) a run; returns a summary dict. See the module doc for the layout.
-    ``tensorboard`` also logs every metrics row and validation to RUN_DIR/tensorboard (docs/trainer.md)."""
+    ``tensorboard`` also logs every metrics row and validation to RUN_DIR/tensorboard (docs/reproduction.md, "TensorBoard")."""
     run_dir = Path(run_dir)
     ckpt_file = run_dir / "checkpoints" / LATEST
     if resume:

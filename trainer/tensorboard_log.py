@@ -1,4 +1,4 @@
-"""Optional TensorBoard logging of a training run, beside metrics.csv (docs/trainer.md, "TensorBoard").
+"""Optional TensorBoard logging of a training run, beside metrics.csv (docs/reproduction.md, "TensorBoard").
 
 metrics.csv stays the record; this writes the same numbers as TensorBoard scalars to
 RUN_DIR/tensorboard/, with the collected transitions as the global step, so that runs of any
