@@ -1,9 +1,9 @@
 """Figures of a reproduced study, drawn from its results.json alone (docs/reproduction.md):
 
-* ``STUDY-variants.png``: learned greedy success and steps per variant (mean ± std over seeds),
+* ``NAME-variants.png`` (NAME: the directory holding results.json): learned greedy success and steps per variant (mean ± std over seeds),
   random play and the planner on the same missions beside each bar — the paper's bar figures;
-* ``density-steps-vs-K.png``: mean steps against fleet size K (the density study);
-* ``reward-vs-N.png``: individual against shared reward, success and steps against grid size N
+* ``NAME-steps-vs-K.png``: mean steps against fleet size K (the density study);
+* ``NAME-vs-N.png``: individual against shared reward, success and steps against grid size N
   (the reward study, or the grid study alone).
 """
 from __future__ import annotations
@@ -40,7 +40,7 @@ def _budget(doc: dict) -> str:
     return f"{doc['seeds']} seed(s), {budget_text(doc)} per run, {doc['eval_missions']} test missions"
 
 
-def variants_figure(doc: dict, out: Path) -> Path:
+def variants_figure(doc: dict, out: Path, prefix: str) -> Path:
     plt = _plt()
     rows = doc["rows"]
     x = range(len(rows))
@@ -58,7 +58,7 @@ def variants_figure(doc: dict, out: Path) -> Path:
     axes[0].legend(fontsize=8)
     axes[0].set_title(f"{doc['title']}\n{_budget(doc)}", fontsize=9)
     fig.tight_layout()
-    path = out / f"{doc['study']}-variants.png"
+    path = out / f"{prefix}-variants.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
@@ -104,16 +104,23 @@ def against_figure(doc: dict, out: Path, letter: str, name: str, xlabel: str) ->
     return path
 
 
+def figure_prefix(path: str | os.PathLike) -> str:
+    """Figures are named after the study's directory (DIR/results.json -> DIR's name), so two
+    parts of one study (e.g. its psi and f groups in two directories) do not overwrite each other."""
+    p = Path(path)
+    return p.name if p.is_dir() else (p.parent.name if p.name == "results.json" else p.stem)
+
+
 def render(results: list[str | os.PathLike], out: str | os.PathLike) -> list[Path]:
     """Every figure the given results.json files support, into ``out``."""
-    docs = [load_results(r) for r in results]  # all read before anything is drawn
+    docs = [(load_results(r), figure_prefix(r)) for r in results]  # all read before anything is drawn
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     made = []
-    for doc in docs:
-        made.append(variants_figure(doc, out))
+    for doc, prefix in docs:
+        made.append(variants_figure(doc, out, prefix))
         if doc["study"] == "density":
-            made.append(against_figure(doc, out, "K", "density-steps-vs-K.png", "fleet size K (drones)"))
+            made.append(against_figure(doc, out, "K", f"{prefix}-steps-vs-K.png", "fleet size K (drones)"))
         if doc["study"] in ("reward", "grid"):
-            made.append(against_figure(doc, out, "N", f"{doc['study']}-vs-N.png", "grid size N"))
+            made.append(against_figure(doc, out, "N", f"{prefix}-vs-N.png", "grid size N"))
     return [m for m in made if m is not None]
