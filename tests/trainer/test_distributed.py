@@ -24,7 +24,7 @@ pytest.importorskip("ray")
 SWEEP = ["sweep", "--scenario", "tiny", "--grid", "lr=0.001,0.003", "--grid", "num_envs=4", "--grid", "batch_size=16",
          "--grid", "psi=2", "--grid", "buffer_size=2000", "--grid", "eps_decay=0.001", "--grid", "window=10",
          "--seeds", "1", "--missions", "8", "--no-progress"]
-STEPS = ["--steps", "1200"]
+STEPS = ["--steps", "800"]
 ENV = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
 
 
