@@ -45,11 +45,11 @@ def _pct(x: float) -> str:
     return f"{100 * x:.0f} %"
 
 
-def _spread(ms: dict, scale: float, fmt: str) -> str:
+def _spread(ms: dict, scale: float, fmt: str, unit: str = "") -> str:
     """'mean ± std', or 'mean (1 seed)': a single seed has no spread to show."""
     if len(ms.get("values", [])) == 1:
-        return f"{format(scale * ms['mean'], fmt)} (1 seed)"
-    return f"{format(scale * ms['mean'], fmt)} ± {format(scale * ms['std'], fmt)}"
+        return f"{format(scale * ms['mean'], fmt)}{unit} (1 seed)"
+    return f"{format(scale * ms['mean'], fmt)} ± {format(scale * ms['std'], fmt)}{unit}"
 
 
 def _verdict(kind: str, threshold: float | None, row: dict, rows: dict[str, dict]) -> str:
@@ -81,10 +81,10 @@ def claim_table(doc: dict) -> str:
                      (r.get("claim") or "-", None, "trend"))
         num, thr, kind = claim
         w = r["train_window_success"]
-        window = "-" if w["mean"] != w["mean"] else _spread(w, 100, ".0f") + " %"
+        window = "-" if w["mean"] != w["mean"] else _spread(w, 100, ".0f", " %")
         lines.append(
             f"| {r['variant']} | {num} | {_pct(r['random']['success_rate'])}, {r['random']['mean_steps']:.0f} steps | "
             f"{_pct(r['planner']['success_rate'])}, {r['planner']['mean_steps']:.1f} steps | "
-            f"{_spread(r['success'], 100, '.0f')} % | {_spread(r['steps'], 1, '.1f')} | {window} | "
+            f"{_spread(r['success'], 100, '.0f', ' %')} | {_spread(r['steps'], 1, '.1f')} | {window} | "
             f"{_verdict(kind, thr, r, rows)} |")
     return "\n".join(lines) + "\n"
