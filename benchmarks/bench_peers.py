@@ -19,7 +19,7 @@ Usage:
     nice -n 10 .venv/bin/python benchmarks/bench_peers.py train --scenario paper-random --set reach_features=true \\
         --profile wide --budget 600 --seeds 1 --out runs/peers.jsonl
     .venv/bin/python benchmarks/bench_peers.py table runs/peers.jsonl
-    .venv/bin/python benchmarks/bench_peers.py adapter --scenario paper-fixed
+    .venv/bin/python benchmarks/bench_peers.py adapter --scenario paper-fixed [--adapter pz_before]
 """
 from __future__ import annotations
 
@@ -53,11 +53,11 @@ SB3_PPO = dict(learning_rate=3e-4, n_steps=128, batch_size=256, n_epochs=4, gamm
 HORIZON = 10**9
 
 
-def recipe_vec_env(s: Scenario, copies: int):
+def recipe_vec_env(s: Scenario, copies: int, adapter=MissionParallelEnv):
     """The tutorials' parameter-sharing recipe, unpatched: K drones x ``copies`` missions as one SB3 VecEnv."""
     import supersuit as ss
 
-    env = ss.agent_indicator_v0(MissionParallelEnv(s))
+    env = ss.agent_indicator_v0(adapter(s))
     return ss.concat_vec_envs_v1(ss.pettingzoo_env_to_vec_env_v1(env), copies, num_cpus=0, base_class="stable_baselines3")
 
 
@@ -234,12 +234,30 @@ def table_cmd(args) -> None:
 _NAMES = {"modn": "modn DQN", "dqn": "SB3 DQN (shared)", "ppo": "SB3 PPO (shared)"}
 
 
+def load_adapter(path: str | None):
+    """MissionParallelEnv, or the class of that name in an earlier copy of mission/pettingzoo_env.py, for
+    before/after numbers: ``git show REV:mission/pettingzoo_env.py | sed 's/^from \\./from mission./' > /tmp/x/pz_before.py``,
+    then ``PYTHONPATH=$PWD:/tmp/x ... adapter --adapter pz_before``."""
+    if path is None:
+        return MissionParallelEnv
+    import importlib
+
+    cls = importlib.import_module(path).MissionParallelEnv
+
+    class Patched(cls):  # the issue's hand patch: versions before render_mode lack the attribute SuperSuit reads
+        render_mode = None
+    return Patched
+
+
 def adapter_cmd(args) -> None:
     s = presets.get(args.scenario)
     rng = np.random.default_rng(0)
+    adapters = {"now": MissionParallelEnv}
+    if args.adapter:
+        adapters["before"] = load_adapter(args.adapter)
 
-    def raw(n: int) -> float:
-        env = MissionParallelEnv(s)
+    def raw(adapter, n: int) -> float:
+        env = adapter(s)
         env.reset(seed=0)
         acts = rng.integers(0, 10, size=(n, s.n_drones))
         t0 = time.perf_counter()
@@ -249,24 +267,30 @@ def adapter_cmd(args) -> None:
             env.step(dict(zip(env.possible_agents, a)))
         return n / (time.perf_counter() - t0)
 
-    def recipe(n: int) -> float:
-        vec = recipe_vec_env(s, 1)
-        vec.reset(seed=0)
+    def recipe(adapter, n: int) -> float:
+        vec = recipe_vec_env(s, 1, adapter)
+        vec.venv.reset(seed=0)
         acts = rng.integers(0, 10, size=(n, vec.num_envs))
         t0 = time.perf_counter()
         for a in acts:
             vec.step(a)
         return n / (time.perf_counter() - t0)
 
+    rates = {(name, way): [] for name in adapters for way in ("adapter", "recipe")}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        rates = {"adapter": [], "recipe": []}
-        for _ in range(args.rounds):
-            rates["adapter"].append(raw(args.steps))
-            rates["recipe"].append(recipe(args.steps))
+        for _ in range(args.rounds):  # interleaved, so every column sees the same machine load
+            for name, adapter in adapters.items():
+                rates[name, "adapter"].append(raw(adapter, args.steps))
+                rates[name, "recipe"].append(recipe(adapter, args.steps))
     med = {k: statistics.median(v) for k, v in rates.items()}
-    print(f"{args.scenario}: adapter {med['adapter']:.0f} mission steps/s, through the recipe {med['recipe']:.0f} "
-          f"mission steps/s ({med['adapter'] / med['recipe']:.1f}x slower), medians of {args.rounds} rounds x {args.steps}")
+    for name in adapters:
+        a, r = med[name, "adapter"], med[name, "recipe"]
+        print(f"{args.scenario} {name:6s}: adapter {a:6.0f} mission steps/s, through the recipe {r:5.0f} mission steps/s "
+              f"({a / r:.1f}x slower); medians of {args.rounds} rounds x {args.steps} steps", flush=True)
+    if args.adapter:
+        print(f"now / before: adapter {med['now', 'adapter'] / med['before', 'adapter']:.2f}x, "
+              f"recipe {med['now', 'recipe'] / med['before', 'recipe']:.2f}x")
 
 
 def main() -> None:
@@ -290,6 +314,8 @@ def main() -> None:
     a.add_argument("--scenario", default="paper-fixed")
     a.add_argument("--rounds", type=int, default=5)
     a.add_argument("--steps", type=int, default=3000)
+    a.add_argument("--adapter", default=None, metavar="MODULE",
+                   help="measure MissionParallelEnv from this module instead (an earlier version, for before/after)")
     args = p.parse_args()
     {"train": train_cmd, "table": table_cmd, "adapter": adapter_cmd}[args.what](args)
 
