@@ -41,8 +41,10 @@ from mission.baselines import run_missions, summarize
 from mission.pettingzoo_env import MissionParallelEnv
 from trainer.evaluate import baseline_reports, eval_missions, report_dict
 
-#: the SB3 settings (hand-picked once for these small worlds, not tuned per scenario; docs/peers.md)
-SB3_DQN = dict(learning_rate=1e-3, buffer_size=100_000, learning_starts=2_000, batch_size=128, train_freq=4,
+#: the SB3 settings (hand-picked once for these small worlds, not tuned per scenario; docs/peers.md).
+#: DQN replays as much as modn's fast profile: one gradient step of 512 samples per VecEnv step
+#: (4 missions x 4 drones = 16 transitions) = 32 samples per transition, as 0.25 steps x 4 x 128 per mission step.
+SB3_DQN = dict(learning_rate=1e-3, buffer_size=100_000, learning_starts=2_000, batch_size=512, train_freq=1,
                gradient_steps=1, target_update_interval=500, gamma=0.9, exploration_initial_eps=1.0,
                exploration_final_eps=0.05)
 #: exploration decays over this many agent transitions (modn fast: 1.0 -> 0.05 at 2e-5 per mission step)
@@ -183,13 +185,14 @@ def train_cmd(args) -> None:
         for line in out.read_text().splitlines():
             d = json.loads(line)
             done.add((d["scenario"], d["budget_s"], d["trainer"], d["seed"]))
-    base = {k: baseline_reports(s, 500)[k] for k in ("random", "planner")}
+    base = None  # random play and the planner on the 500 test missions, computed once if any cell runs
     hidden = PROFILES[args.profile].hidden
     for seed in range(args.seed0, args.seed0 + args.seeds):  # seed-major: every trainer gets seed 0 first
         for trainer in args.trainers:
             if (label, args.budget, trainer, seed) in done:
                 print(f"skip {trainer} seed {seed} (in {out})", flush=True)
                 continue
+            base = base or baseline_reports(s, 500)
             t0, cpu0, load0 = time.monotonic(), time.process_time(), os.getloadavg()[0]
             if trainer == "modn":
                 r = train_modn(s, seed, args.budget, args.eval_every, args.missions, args.profile)
@@ -215,20 +218,28 @@ def table_cmd(args) -> None:
     for r in rows:
         groups.setdefault((r["scenario"], r["budget_s"]), {}).setdefault(r["trainer"], []).append(r)
     print("| scenario, budget | trainer | seeds | greedy success per seed | mean steps per seed (x planner) | "
-          "mission steps/s (median) | planner | random |")
-    print("|---|---|---|---|---|---|---|---|")
+          "first 100 % validation, s | mission steps/s (median) | CPU s received per cell | planner | random |")
+    print("|---|---|---|---|---|---|---:|---|---|---|")
     for (scen, budget), by in groups.items():
         for trainer in ("modn", "dqn", "ppo"):
             rs = sorted(by.get(trainer, []), key=lambda r: r["seed"])
             if not rs:
-                print(f"| {scen}, {budget:g} s | {_NAMES[trainer]} | 0 | not run | | | | |")
+                print(f"| {scen}, {budget:g} s | {_NAMES[trainer]} | 0 | not run | | | | | | |")
                 continue
             p, rnd = rs[0]["planner"], rs[0]["random"]
             succ = " / ".join(f"{r['eval']['success_rate']:.0%}" for r in rs)
             steps = " / ".join(f"{r['eval']['mean_steps']:.2f} ({r['eval']['mean_steps'] / p['mean_steps']:.2f}x)" for r in rs)
             rate = statistics.median(r["steps_per_s"] for r in rs)
-            print(f"| {scen}, {budget:g} s | {_NAMES[trainer]} | {len(rs)} | {succ} | {steps} | {rate:.0f} | "
+            first = " / ".join(_first_full(r) for r in rs)
+            cpu = " / ".join(f"{r['cpu_s']:.0f}" if "cpu_s" in r else "?" for r in rs)
+            print(f"| {scen}, {budget:g} s | {_NAMES[trainer]} | {len(rs)} | {succ} | {steps} | {first} | {rate:.0f} | {cpu} | "
                   f"{p['success_rate']:.0%}, {p['mean_steps']:.2f} | {rnd['success_rate']:.0%}, {rnd['mean_steps']:.1f} |")
+
+
+def _first_full(row: dict) -> str:
+    """Wall time of the first greedy validation at 100 % success (inside the budget), or 'never'."""
+    hit = next((v for v in row["validations"] if v["success_rate"] >= 1.0 and v["wall_time_s"] <= row["budget_s"]), None)
+    return f"{hit['wall_time_s']:.0f}" if hit else "never"
 
 
 _NAMES = {"modn": "modn DQN", "dqn": "SB3 DQN (shared)", "ppo": "SB3 PPO (shared)"}
