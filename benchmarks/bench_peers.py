@@ -43,9 +43,10 @@ from trainer.evaluate import baseline_reports, eval_missions, report_dict
 
 #: the SB3 settings (hand-picked once for these small worlds, not tuned per scenario; docs/peers.md).
 #: DQN replays as much as modn's fast profile: one gradient step of 512 samples per VecEnv step
-#: (4 missions x 4 drones = 16 transitions) = 32 samples per transition, as 0.25 steps x 4 x 128 per mission step.
-SB3_DQN = dict(learning_rate=1e-3, buffer_size=100_000, learning_starts=2_000, batch_size=512, train_freq=1,
-               gradient_steps=1, target_update_interval=500, gamma=0.9, exploration_initial_eps=1.0,
+#: (4 missions x 4 drones = 16 transitions) = 32 samples per transition, as 0.25 steps x 4 x 128 per mission step;
+#: its target net syncs every 500 gradient steps (SB3 counts 8000 transitions), learning starts as modn's (psi 4 x 128).
+SB3_DQN = dict(learning_rate=1e-3, buffer_size=100_000, learning_starts=2_048, batch_size=512, train_freq=1,
+               gradient_steps=1, target_update_interval=8_000, gamma=0.9, exploration_initial_eps=1.0,
                exploration_final_eps=0.05)
 #: exploration decays over this many agent transitions (modn fast: 1.0 -> 0.05 at 2e-5 per mission step)
 SB3_DQN_DECAY = 47_500
