@@ -83,12 +83,12 @@ class MissionParallelEnv(ParallelEnv):
         if not self.agents:
             raise InputError("step: the mission has ended (or never started); call reset()")
         try:
-            a = np.array([[int(actions[agent]) for agent in self.possible_agents]], dtype=np.int64)
+            acts = [int(actions[agent]) for agent in self.possible_agents]
         except KeyError as missing:
             raise InputError(f"step: no action for {missing.args[0]}") from None
-        if a.min() < 0 or a.max() >= N_ACTIONS:
-            raise InputError(f"step: actions must be integers in [0, {N_ACTIONS - 1}] (mission.Action), got {a[0].tolist()}")
-        obs, rew, term, trunc, info = self._env.step(a)
+        if not all(0 <= v < N_ACTIONS for v in acts):  # on K Python ints: cheaper than numpy's min/max here
+            raise InputError(f"step: actions must be integers in [0, {N_ACTIONS - 1}] (mission.Action), got {acts}")
+        obs, rew, term, trunc, info = self._env.step(np.array([acts], dtype=np.int64))
         observations, infos = self._per_agent(obs[0], {"success": bool(info["success"][0]),
                                                        "steps": int(info["steps"][0])})
         agents = self.agents
