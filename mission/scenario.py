@@ -21,10 +21,88 @@ from .energy import Airframe, hover_power_w, forward_power_w, joules_per_unit, s
 from .errors import InputError
 
 SCHEMA_VERSION = 1
+#: a scenario is under 2 kB of JSON; refuse to parse anything absurd
+MAX_JSON_CHARS = 1_000_000
 REWARD_MODES = ("individual", "shared")
 SUCCESS_RULES = ("return-energy", "non-negative")
 CLIP_ENERGY_RULES = ("flown", "full")
 ACTION_ENCODINGS = ("scaled", "onehot")
+
+
+MAX_NAME_CHARS = 200
+
+
+def _short(v: Any) -> str:
+    """repr of a bad value, cut short: an error line must stay one readable line."""
+    text = repr(v)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+@dataclass(frozen=True)
+class Range:
+    """The valid values of one numeric field: its type, then [low, high] (or open ends).
+
+    ``why`` says where the upper bound comes from (docs/mission.md, "Valid ranges")."""
+
+    kind: type  # int or float
+    low: float
+    high: float
+    low_open: bool = False
+    high_open: bool = False
+    why: str = ""
+
+    def text(self) -> str:
+        lo, hi = ("(" if self.low_open else "["), (")" if self.high_open else "]")
+        kind = "integer" if self.kind is int else "finite number"
+        return f"{kind} in {lo}{self.low:g}, {self.high:g}{hi}"
+
+    def check(self, name: str, v: Any) -> None:
+        def fail(why: str) -> None:
+            raise InputError(f"scenario field '{name}': {why} (got {_short(v)})")
+
+        if self.kind is int:
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+                fail(f"must be an {self.text()}")
+        elif isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v):
+            fail(f"must be a {self.text()}")
+        below = v <= self.low if self.low_open else v < self.low
+        above = v >= self.high if self.high_open else v > self.high
+        if below or above:
+            fail(f"must be in {self.text().split(' in ', 1)[1]}" + (f"; {self.why}" if above and self.why else ""))
+
+
+#: the valid range of every numeric field (docs/mission.md, "Valid ranges"); the upper
+#: bounds follow from MAVLink (system ids, the task board), memory (per-cell tables) and
+#: physics (a multirotor's speeds, masses and sizes), so nothing impossible is accepted
+#: only to fail later.
+FIELD_RANGES: dict[str, Range] = {
+    "grid_size": Range(int, 2, 256, why="memory: per-cell tables and encoders grow with N^2"),
+    "n_drones": Range(int, 1, 250, why="MAVLink: drone k is system id k+1 and ids end at 250, docs/mavlink.md"),
+    "n_tasks": Range(int, 1, 256, why="the MAVLink task board carries at most 256 tasks, docs/mavlink.md"),
+    "task_length": Range(int, 1, 1_000_000, why="the task board's remaining-steps limit, docs/mavlink.md"),
+    "min_task_length": Range(int, 1, 1_000_000, why="the task board's remaining-steps limit"),
+    "max_steps": Range(int, 1, 1_000_000, why="memory: per-step logs and episode buffers"),
+    "battery": Range(float, 0, 1e9, low_open=True, why="energy units stay exact in float32 logs"),
+    "p_execute": Range(float, 0, 1e6),
+    "p_hover": Range(float, 0, 1e6, low_open=True, why="it calibrates units to joules"),
+    "p_forward": Range(float, 0, 1e6),
+    "alpha": Range(float, 0, 1e6),
+    "beta": Range(float, 0, 1e6),
+    "negative_battery_penalty": Range(float, 0, 1e6),
+    "step_penalty": Range(float, 0, 1e6),
+    "shared_bonus": Range(float, 0, 1e6),
+    "cell_size_m": Range(float, 0.5, 10_000, why="physics: a cell a vehicle can hold position in, inside radio range"),
+    "speed_mps": Range(float, 0.1, 50, why="physics: a multirotor's cruise speed, ArduCopter's WPNAV_SPEED tops at 20 m/s"),
+    "altitude_m": Range(float, 0.5, 10_000, why="physics: above ground, below a multirotor's ceiling"),
+    "origin_lat_deg": Range(float, -90, 90),
+    "origin_lon_deg": Range(float, -180, 180),
+    "airframe.mass_kg": Range(float, 0.01, 1000, why="physics: a multirotor the power model describes"),
+    "airframe.rotor_diameter_m": Range(float, 0.01, 10, why="physics: a multirotor's rotor"),
+    "airframe.n_rotors": Range(int, 1, 32),
+    "airframe.pitch_rad": Range(float, 0, math.pi / 2, high_open=True),
+    "airframe.efficiency": Range(float, 0, 1, low_open=True),
+    "airframe.air_density": Range(float, 0.01, 5, why="physics: air from high altitude to dense cold air"),
+}
 
 
 def _f(default: Any, doc: str):
@@ -74,7 +152,12 @@ class Scenario:
 
     # ------------------------------------------------------------------ validation
     def __post_init__(self) -> None:
+        # types first (a wrong type must not reach a comparison or a len()), then ranges
         if isinstance(self.airframe, dict):
+            af_known = {f.name for f in dataclasses.fields(Airframe)}
+            bad = set(self.airframe) - af_known
+            if bad:
+                raise InputError(f"unknown airframe field(s): {', '.join(sorted(map(str, bad)))}")
             object.__setattr__(self, "airframe", Airframe(**self.airframe))
         if isinstance(self.task_cells, list):
             object.__setattr__(self, "task_cells", tuple(self.task_cells))
@@ -82,58 +165,36 @@ class Scenario:
 
     def _validate(self) -> None:
         def fail(name: str, why: str) -> None:
-            raise InputError(f"scenario field '{name}': {why} (got {getattr(self, name)!r})")
-
-        def integer(name: str, low: int) -> None:
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
-                fail(name, f"must be an integer >= {low}")
-
-        def number(name: str, low: float, strict: bool) -> None:
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v):
-                fail(name, "must be a finite number")
-            if (v <= low) if strict else (v < low):
-                fail(name, f"must be {'>' if strict else '>='} {low}")
+            raise InputError(f"scenario field '{name}': {why} (got {_short(getattr(self, name))})")
 
         if not isinstance(self.name, str) or not self.name:
             fail("name", "must be a non-empty string")
-        integer("grid_size", 2)
-        integer("n_drones", 1)
-        integer("n_tasks", 1)
+        if len(self.name) > MAX_NAME_CHARS:
+            fail("name", f"must be at most {MAX_NAME_CHARS} characters")
+        for name, rng in FIELD_RANGES.items():
+            if not name.startswith("airframe."):
+                rng.check(name, getattr(self, name))
         if self.n_tasks > self.grid_size**2 - 1:
             fail("n_tasks", f"more tasks than the {self.grid_size**2 - 1} non-base cells of a {self.grid_size}x{self.grid_size} grid")
-        integer("task_length", 1)
-        integer("min_task_length", 1)
         if self.random_lengths and self.min_task_length > self.task_length:
             fail("min_task_length", f"must be <= task_length ({self.task_length})")
-        integer("max_steps", 1)
-        number("battery", 0, strict=True)
-        for rate in ("p_execute", "p_hover", "p_forward"):
-            number(rate, 0, strict=False)
-        if self.p_hover <= 0:
-            fail("p_hover", "must be > 0 (it calibrates units to joules)")
-        for name in ("alpha", "beta", "negative_battery_penalty", "shared_bonus", "step_penalty"):
-            number(name, 0, strict=False)
         for name, allowed in (("reward_mode", REWARD_MODES), ("success_rule", SUCCESS_RULES),
                               ("clip_energy", CLIP_ENERGY_RULES), ("action_encoding", ACTION_ENCODINGS)):
-            if getattr(self, name) not in allowed:
+            if not isinstance(getattr(self, name), str) or getattr(self, name) not in allowed:
                 fail(name, f"must be one of {', '.join(allowed)}")
         for name in ("random_lengths", "execute_needs_energy", "reach_features"):
             if not isinstance(getattr(self, name), bool):
                 fail(name, "must be true or false")
-        for name in ("cell_size_m", "speed_mps", "altitude_m"):
-            number(name, 0, strict=True)
-        number("origin_lat_deg", -90, strict=False)
-        if abs(self.origin_lat_deg) > 90:
-            fail("origin_lat_deg", "must be within [-90, 90]")
-        if abs(self.origin_lon_deg) > 180:
-            fail("origin_lon_deg", "must be within [-180, 180]")
         if not isinstance(self.airframe, Airframe):
             fail("airframe", "must be an Airframe or a mapping of its fields")
+        for name, rng in FIELD_RANGES.items():
+            if name.startswith("airframe."):
+                rng.check(name, getattr(self.airframe, name.split(".", 1)[1]))
         self.airframe.validate()
         if self.task_cells is not None:
             cells = self.task_cells
+            if not isinstance(cells, tuple):
+                fail("task_cells", "must be a list of cell indices or null")
             if len(cells) != self.n_tasks:
                 fail("task_cells", f"must list exactly n_tasks = {self.n_tasks} cells")
             if any(isinstance(c, bool) or not isinstance(c, (int, np.integer)) for c in cells):
@@ -248,21 +309,28 @@ class Scenario:
         unknown = set(data) - known
         if unknown:
             raise InputError(f"unknown scenario field(s): {', '.join(sorted(unknown))}")
-        if isinstance(data.get("airframe"), dict):
-            af_known = {f.name for f in dataclasses.fields(Airframe)}
-            bad = set(data["airframe"]) - af_known
-            if bad:
-                raise InputError(f"unknown airframe field(s): {', '.join(sorted(bad))}")
+        airframe = data.get("airframe")
+        if "airframe" in data and not isinstance(airframe, (dict, Airframe)):
+            raise InputError(f"scenario field 'airframe': must be an object of airframe fields (got {_short(airframe)})")
         return cls(**data)
 
     @classmethod
     def from_json(cls, text: str) -> "Scenario":
+        if len(text) > MAX_JSON_CHARS:
+            raise InputError(f"scenario JSON is larger than {MAX_JSON_CHARS} characters, not a scenario")
         try:
             data = json.loads(text)
-        except json.JSONDecodeError as exc:
+        except ValueError as exc:  # JSONDecodeError, or an integer of thousands of digits
             raise InputError(f"scenario JSON is not valid: {exc}") from None
+        except RecursionError:  # a hostile, deeply nested document
+            raise InputError("scenario JSON is nested too deeply") from None
         return cls.from_dict(data)
 
     @staticmethod
     def field_docs() -> dict[str, str]:
         return {f.name: f.metadata.get("doc", "") for f in dataclasses.fields(Scenario)}
+
+    @staticmethod
+    def field_ranges() -> dict[str, str]:
+        """Field name (``airframe.x`` for the airframe's) -> its valid range, as text."""
+        return {name: rng.text() for name, rng in FIELD_RANGES.items()}

@@ -28,10 +28,23 @@ COMMANDS = {
 }
 
 
+class _OneLineParser(argparse.ArgumentParser):
+    """An exit-2 error is one line naming what is wrong, not the whole usage above it
+    (docs/reliability.md); `--help` still prints the usage."""
+
+    def error(self, message: str):  # argparse's hook for its own errors
+        fail(self.prog, message)
+
+
+def fail(prog: str, message: str):
+    print(f"{prog}: error: {' '.join(str(message).split())} (see `{prog} --help`)", file=sys.stderr)
+    raise SystemExit(2)
+
+
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     """Only the subcommand being run is imported (its flags may need heavy modules: the
     trainer's need torch); the others appear in `modn --help` by name and one-line help."""
-    parser = argparse.ArgumentParser(prog="modn", description="modn: train, export and fly energy-aware drone fleets.")
+    parser = _OneLineParser(prog="modn", description="modn: train, export and fly energy-aware drone fleets.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     wanted = next((a for a in argv if not a.startswith("-")), None)
     for name, (module, help_text) in COMMANDS.items():
@@ -57,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args._run(args) or 0)
     except InputError as exc:
-        args._parser.error(str(exc))  # exits 2 with the usage line and the message
+        fail(args._parser.prog, str(exc))  # exits 2 with one line
     except KeyboardInterrupt:
         print("modn: interrupted", file=sys.stderr)
         return 130

@@ -9,7 +9,7 @@ from modn.scenario_args import add_scenario_args, scenario_from_args
 def add_arguments(p) -> None:
     add_scenario_args(p)
     p.add_argument("--list", action="store_true", help="list the preset names")
-    p.add_argument("--fields", action="store_true", help="list every scenario field with its documentation")
+    p.add_argument("--fields", action="store_true", help="list every scenario field with its documentation and valid range")
 
 
 def run(args) -> int:
@@ -23,8 +23,13 @@ def run(args) -> int:
             print(f"{name:18s} {s.grid_size}x{s.grid_size}, {s.n_drones} drones, {s.n_tasks} tasks, {cells}, {lengths}")
         return 0
     if args.fields:
+        ranges = Scenario.field_ranges()
         for name, doc in Scenario.field_docs().items():
-            print(f"{name:26s} {doc}")
+            print(f"{name:26s} {doc}" + (f" Valid: {ranges[name]}." if name in ranges else ""))
+            if name == "airframe":
+                for sub, text in ranges.items():
+                    if sub.startswith("airframe."):
+                        print(f"  {sub:24s} Valid: {text}.")
         return 0
     s = scenario_from_args(args)
     doc = s.to_dict()
