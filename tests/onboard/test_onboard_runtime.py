@@ -78,14 +78,16 @@ def test_fleet_and_single_drone_agree_with_torch(made):
 
 
 def test_one_drone_reads_only_its_own_arrays(made, monkeypatch):
+    import onboard.bundle as bundle_module
+
     read = []
-    original = np.lib.npyio.NpzFile.__getitem__
+    original = bundle_module._read_member
 
-    def spy(self, key):
+    def spy(z, key, shape, path):
         read.append(key)
-        return original(self, key)
+        return original(z, key, shape, path)
 
-    monkeypatch.setattr(np.lib.npyio.NpzFile, "__getitem__", spy)
+    monkeypatch.setattr(bundle_module, "_read_member", spy)
     load_bundle(made[2], drone=2)
     assert read and all(key.startswith("d2/") for key in read)
     assert sorted(read) == ["d2/b0", "d2/b1", "d2/b2", "d2/w0", "d2/w1", "d2/w2"]
