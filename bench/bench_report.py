@@ -16,7 +16,7 @@ import numpy as np
 from mission import Scenario
 from mission.baselines import baseline
 from mission.errors import InputError
-from onboard.bundle import read_manifest
+from onboard.bundle import check_onnx_section, read_manifest
 
 from .inference_bench import RUNTIMES, cold_start, measure_latency, model_bytes
 from .power_profiles import PROFILES, decision_energy
@@ -50,8 +50,9 @@ def default_bundle(scenario: Scenario, workdir: Path) -> Path:
 
 def run_bench(bundle: Path, drone: int = 0, repeats: int = 2000, cold_runs: int = 5, profiles=PROFILES,
               mission_missions: int = 200, bundle_note: str = "given") -> dict:
-    bundle = Path(bundle)
+    bundle = Path(os.path.abspath(bundle))  # the caller's cwd, whatever folder a child runs in
     manifest = read_manifest(bundle)
+    check_onnx_section(manifest, str(bundle / "manifest.json"))  # before minutes of timing
     s = Scenario.from_dict(manifest["scenario"])
     if not 0 <= drone < s.n_drones:
         raise InputError(f"--drone must be in [0, {s.n_drones - 1}], got {drone}")

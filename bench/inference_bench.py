@@ -15,6 +15,7 @@ are read in the child.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import textwrap
@@ -64,7 +65,9 @@ def decision_functions(bundle: Path, drone: int = 0) -> dict[str, dict[str, Call
                     "fleet": lambda st: fleet.act_fleet(encode(s, *st))[:, 0]}
 
     from export.onnx_graphs import load_bundle_onnx, ort_session
+    from onboard.bundle import check_onnx_section
     m = fleet.manifest
+    check_onnx_section(m, str(bundle))
     s_one = ort_session(load_bundle_onnx(bundle, m, m["onnx"]["drones"][drone]["file"]))
     s_fleet = ort_session(load_bundle_onnx(bundle, m, m["onnx"]["fleet"]["file"]))
     fns["onnxruntime"] = {
@@ -134,35 +137,34 @@ _COLD = {
         act = lambda x: rt.act(x)
     """,
     "onnxruntime": """
-        import hashlib, json, pathlib
+        import pathlib
         import onnxruntime as ort
         from mission import Scenario
+        from onboard.bundle import check_onnx_section, read_manifest, read_verified
         b = pathlib.Path(BUNDLE)
-        m = json.loads((b / "manifest.json").read_text())
+        m = read_manifest(b)  # the loader's checks: schema, paths inside the bundle, size + sha256
         s = Scenario.from_dict(m["scenario"])
-        name = m["onnx"]["drones"][DRONE]["file"]
-        data = (b / name).read_bytes()
-        assert hashlib.sha256(data).hexdigest() == m["files"][name]["sha256"], "hash mismatch"
+        data = read_verified(b, m, check_onnx_section(m, str(b))["drones"][DRONE]["file"])
         o = ort.SessionOptions(); o.intra_op_num_threads = 1; o.inter_op_num_threads = 1
         sess = ort.InferenceSession(data, sess_options=o, providers=["CPUExecutionProvider"])
         act = lambda x: int(sess.run(None, {"obs": x[None]})[0][0].argmax())
     """,
-    # a stand-alone torch deployment in its own process (no hash checks, like before):
-    # program text run by the child, not an import of bench/
+    # a stand-alone torch deployment in its own process, reading the weights through the
+    # bundle loader's checks (never np.load on an unchecked file): program text run by the
+    # child, not an import of bench/
     "torch": """
-        import json, pathlib
-        import numpy as np, torch
+        import pathlib
+        import torch
         from mission import Scenario
+        from onboard.bundle import load_drone_arrays, read_manifest
         from trainer.qnet import StackedQNet
         torch.set_num_threads(1)
         b = pathlib.Path(BUNDLE)
-        m = json.loads((b / "manifest.json").read_text())
+        m = read_manifest(b)
         s = Scenario.from_dict(m["scenario"])
         n = m["network"]
         net = StackedQNet(1, n["obs_size"], tuple(n["hidden"]), n["n_actions"]).eval()
-        with np.load(b / "weights.npz", allow_pickle=False) as z:
-            net.load_numpy_weights({k: z[f"d{DRONE}/{k}"][None] for k in
-                                    [f"{p}{i}" for i in range(len(n["hidden"]) + 1) for p in "wb"]})
+        net.load_numpy_weights({k: a[None] for k, a in load_drone_arrays(b, m, (DRONE,))[0].items()})
         def act(x):
             with torch.inference_mode():
                 return int(net(torch.from_numpy(x[None]))[0, 0].argmax())
@@ -194,7 +196,8 @@ def cold_start(bundle: Path, runtime: str, drone: int = 0, runs: int = 5, timeou
     inside, wall, rss, heavy = [], [], [], None
     for _ in range(runs):
         t0 = time.perf_counter()
-        p = subprocess.run([sys.executable, "-c", code, str(bundle), str(drone)], capture_output=True, text=True,
+        # the child runs in ROOT: an absolute path keeps BUNDLE the caller's (docs/bench.md)
+        p = subprocess.run([sys.executable, "-c", code, os.path.abspath(bundle), str(drone)], capture_output=True, text=True,
                            timeout=timeout_s, cwd=ROOT)
         wall.append(time.perf_counter() - t0)
         if p.returncode != 0:
@@ -214,7 +217,10 @@ def model_bytes(bundle: Path, drone: int = 0) -> dict:
 
     import torch
 
-    m = json.loads((Path(bundle) / "manifest.json").read_text())
+    from onboard.bundle import check_onnx_section, read_manifest
+
+    m = read_manifest(Path(bundle))
+    check_onnx_section(m, str(bundle))
     with zipfile.ZipFile(Path(bundle) / "weights.npz") as z:
         mine = sum(i.file_size for i in z.infolist() if i.filename.startswith(f"d{drone}/"))
     one_net, fleet_net = _torch_nets(Path(bundle), drone)

@@ -1,8 +1,9 @@
 """Checkpoint -> bundle: weights.npz, the ONNX graphs, manifest.json; parity-checked.
 
 Everything is written into a hidden temporary folder beside ``out_dir`` and renamed into
-place only after the parity check passed, so a failed or interrupted export never leaves
-a half-written bundle and never destroys an existing one.
+place only after the parity check passed, every file and the folder fsynced first and the
+parent after (trainer/durable.py), so a failed or interrupted export, or a power cut,
+never leaves a half-written bundle and never destroys an existing one.
 """
 from __future__ import annotations
 
@@ -19,6 +20,8 @@ from mission import N_ACTIONS, Scenario
 from mission.errors import InputError
 from mission.encoder import obs_size
 from onboard.bundle import BUNDLE_FORMAT, MANIFEST, WEIGHTS, array_digest, array_key, sha256_file
+
+from trainer.durable import durable_replace
 
 from .manifest import build_manifest, network_section
 from .onnx_graphs import OPSET, INPUT, OUTPUT, check_onnx_bytes, drone_onnx, fleet_onnx
@@ -103,10 +106,10 @@ def _place(tmp: Path, out: Path, force: bool) -> None:
             raise InputError(f"{out} exists and is not a modn bundle; refusing to replace it")
         old = out.with_name(f".{out.name}.old-{os.getpid()}")
         out.rename(old)
-        tmp.rename(out)
+        durable_replace(tmp, out)
         shutil.rmtree(old, ignore_errors=True)
     else:
-        tmp.rename(out)
+        durable_replace(tmp, out)
 
 
 def export_bundle(scenario: Scenario, qnet, out_dir, provenance: dict[str, Any] | None = None, *,

@@ -3,7 +3,8 @@ resume) the whole training state.
 
 Written with ``torch.save`` of plain tensors and primitives only, read back with
 ``torch.load(weights_only=True)`` so loading never runs arbitrary pickled code. A file is
-written to a temporary name and renamed, so a crash never leaves half a checkpoint.
+written to a temporary name, fsynced, renamed and the folder fsynced, so a crash or a
+power cut never leaves half a checkpoint (trainer/durable.py).
 
 Layout of the saved dict::
 
@@ -29,6 +30,7 @@ from mission import Scenario
 from mission.errors import InputError
 
 from .qnet import StackedQNet
+from .durable import atomic_write
 
 CHECKPOINT_FORMAT = "modn-trainer-checkpoint"
 CHECKPOINT_SCHEMA = 1
@@ -73,13 +75,9 @@ def save_checkpoint(path: str | os.PathLike, scenario: Scenario, qnet: StackedQN
     }
     if train_state is not None:
         doc["train_state"] = train_state
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        torch.save(doc, tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+    # write, fsync the file, rename, fsync the folder: a power cut leaves the old
+    # checkpoint or the new one, never a torn file (trainer/durable.py)
+    return atomic_write(path, lambda tmp: torch.save(doc, tmp))
 
 
 def _scenario_difference(a: Scenario, b: Scenario) -> list[str]:

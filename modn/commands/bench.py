@@ -57,10 +57,13 @@ def run(args) -> int:
     profiles = _profiles(args.profile)
     options = dict(drone=args.drone, repeats=args.repeats, cold_runs=args.cold_runs, profiles=profiles)
     if args.bundle:
+        from onboard.bundle import check_onnx_section
         from onboard.runtime import load_bundle
 
-        load_bundle(args.bundle)  # verify everything before spending minutes on it
-        report = run_bench(Path(args.bundle), **options)
+        bundle = Path(os.path.abspath(args.bundle))  # relative to where modn was started
+        rt = load_bundle(bundle)  # verify everything before spending minutes on it
+        check_onnx_section(rt.manifest, str(bundle / "manifest.json"))
+        report = run_bench(bundle, **options)
     else:
         report = bench_default(scenario_from_args(args), **options)
     text = markdown(report)

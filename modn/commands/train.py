@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 from mission.errors import InputError
 from modn.scenario_args import add_scenario_args, scenario_from_args
@@ -44,12 +45,24 @@ def scenario_for(args):
     return s.replace(reward_mode=args.reward) if args.reward else s
 
 
+def _check_run_dir(out: Path) -> None:
+    """--out names a folder (created if missing): a file there, or on the way, is refused
+    before any work (docs/reliability.md)."""
+    for p in (out, *out.parents):
+        if p.exists():
+            if not p.is_dir():
+                what = f"--out {out} is a file" if p == out else f"--out {out}: {p} is a file"
+                raise InputError(f"{what}, not a folder: a run directory holds a whole training run")
+            return
+
+
 def run(args) -> int:
     from trainer.hyper import given_hyper, hyper_from_args
     from trainer.run import Budget, train
 
     budget = Budget(time_s=args.time_budget, episodes=args.episodes, env_steps=args.steps) \
         if (args.time_budget, args.episodes, args.steps) != (None, None, None) else Budget(time_s=60.0)
+    _check_run_dir(Path(args.out))
     scenario = scenario_for(args)
     if args.resume:
         if args.profile is not None:
