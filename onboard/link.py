@@ -25,6 +25,7 @@ from wire.signing import load_key, sign_outgoing
 from wire.taskboard import TaskBoard, message_name
 
 from .clock import SimClock
+from .one_brain import OneBrain
 
 
 def parse_url(url: str) -> tuple[str, int]:
@@ -86,6 +87,7 @@ class Link:
         self.vehicles = {sysid_of(i): VehicleTelemetry(sysid_of(i)) for i in range(n_vehicles)}
         self.tasks = TaskBoard()
         self.acks: list[Ack] = []
+        self.one_brain = OneBrain(self.sysid)  # a second companion on our system id (onboard/one_brain.py)
 
     def __repr__(self) -> str:  # never show the key
         return f"Link(drone={self.drone}, address={self.address}, signed={self._key is not None})"
@@ -133,6 +135,8 @@ class Link:
         """Route a decoded frame into typed telemetry; values that cannot be true are dropped."""
         src, comp = msg.get_srcSystem(), msg.get_srcComponent()
         v = self.vehicles.get(src)
+        if src == self.sysid and comp == COMPANION_COMPONENT:  # never our own echo: another brain
+            self.one_brain.companion_frame(msg.get_type())
         if v is None or comp != VEHICLE_COMPONENT:
             self.stats["foreign"] += 1  # other companions, ground stations, or spoofed ids
             return False
@@ -176,6 +180,8 @@ class Link:
         elif kind == "COMMAND_ACK":
             if src != self.sysid:
                 return False
+            self.one_brain.ack(int(msg.command), int(msg.result), msg.get_seq(), int(msg.target_system),
+                               int(msg.target_component), now)
             self.acks.append(Ack(int(msg.command), int(msg.result), now))
             del self.acks[:-64]
         self.stats[f"rx_{kind.lower()}"] += 1
@@ -217,7 +223,10 @@ class Link:
 
     def command(self, command: int, *params: float) -> bool:
         p = list(params) + [0.0] * (7 - len(params))
-        return self.send(self.mav.command_long_encode(self.sysid, VEHICLE_COMPONENT, command, 0, *p))
+        sent = self.send(self.mav.command_long_encode(self.sysid, VEHICLE_COMPONENT, command, 0, *p))
+        if sent:
+            self.one_brain.sent(command, self.clock.now())
+        return sent
 
     def position_target(self, north: float, east: float, down: float) -> bool:
         if not all(math.isfinite(c) for c in (north, east, down)):

@@ -75,6 +75,12 @@ class AgentConfig:
     start_timeout_s: float = 60.0        # start anyway if some drone is not airborne by then
     takeoff_timeout_s: float = 60.0
     return_timeout_s: float = 600.0      # RTL + landing must finish within this
+    # the vehicle's own companion-link failsafe (docs/mavlink.md): silent FS_GCS_TIMEOUT -> LOITER,
+    # then this long -> RTL. Once the vehicle has been silent for both and our heartbeat
+    # timeout, it is flying home on its own whatever we send: give up then, not after return_timeout_s
+    vehicle_fs_timeout_s: float = 5.0    # FS_GCS_TIMEOUT
+    vehicle_fs_loiter_s: float = 10.0    # LOITER before its RTL
+    disarm_wait_s: float = 15.0          # landed: wait this long for the vehicle's disarm before DONE
     max_steps: int | None = None         # default: the scenario's step cap T
     connect_timeout_wall_s: float = 30.0  # no fleet heard within this many wall seconds -> give up
 
@@ -108,6 +114,8 @@ class Agent:
         self.wall = link.clock.source  # the wall clock: real, or a test's manual clock
         self._started_wall = self.wall.monotonic()
         self.stop_requested: str | None = None  # set from a signal handler: end the loop cleanly
+        self._landed_at: float | None = None
+        self._refusal: Pending | None = None  # RTL sent when another companion is found in the air
 
     # ------------------------------------------------------------------ main loop
     @property
@@ -145,8 +153,16 @@ class Agent:
         soon = min(events) - now
         return min(max(self.link.clock.wall_for(max(soon, 0.0)), 0.0005), 0.02)
 
+    @property
+    def link_lost_s(self) -> float:
+        """Vehicle silent this long: its own failsafe has taken it home (AgentConfig)."""
+        c = self.cfg
+        return c.heartbeat_timeout_s + c.vehicle_fs_timeout_s + c.vehicle_fs_loiter_s
+
     def tick(self) -> None:
         now = self.link.clock.now()
+        if self.link.one_brain.conflict is not None and not self.finished:
+            return self._refuse(now)
         if self.link.clock.synced and now >= self._next_heartbeat:
             self.link.heartbeat()
             self._next_heartbeat = now + 1.0
@@ -316,6 +332,22 @@ class Agent:
                       latency_ms=round((time.perf_counter() - t0) * 1e3, 4))
         self.log.write(record)
 
+    # ------------------------------------------------------------------ one companion per drone
+    def _refuse(self, now: float) -> None:
+        """Another companion flies this drone (onboard/one_brain.py): command nothing more.
+        On the ground it never arms; in the air it asks once for the vehicle's own RTL (the
+        same request from both brains, so they cannot fight over it), then ends."""
+        why = f"refusing to command drone {self.drone}: {self.link.one_brain.conflict}"
+        own = self.link.own
+        if self._refusal is None:
+            self.log.write({"t": round(now, 3), "one_brain": self.link.one_brain.to_log()})
+            self.vehicle.stop()
+            if not (own.armed and -own.down > 0.5) or own.custom_mode in (CopterMode.RTL, CopterMode.LAND):
+                return self._enter(Phase.ABORTED, why, now)
+            self._refusal = self.vehicle.return_to_launch()
+        if self._refusal.tick(now) != "waiting" or own.custom_mode in (CopterMode.RTL, CopterMode.LAND):
+            self._enter(Phase.ABORTED, f"{why}; the vehicle is on its own RTL", now)
+
     # ------------------------------------------------------------------ failsafe and return
     def _failsafe(self, reason: str, now: float) -> None:
         if self.phase in (Phase.FAILSAFE, Phase.RETURN, Phase.DONE, Phase.ABORTED):
@@ -329,6 +361,9 @@ class Agent:
         self._enter(Phase.FAILSAFE, reason, now)
 
     def _tick_failsafe(self, now: float) -> None:
+        if self.link.own.age(now, "heartbeat") > self.link_lost_s:
+            return self._enter(Phase.ABORTED, f"{self.reason}; vehicle silent for {self.link_lost_s:g} s: "
+                               "its own link failsafe has taken it home", now)
         if self.link.own.custom_mode in (CopterMode.RTL, CopterMode.LAND):
             return self._enter_return(f"{self.reason}; vehicle already returning", now)
         if self._pending is not None and self._pending.tick(now) != "waiting":
@@ -350,7 +385,17 @@ class Agent:
         on_ground = -own.down < 0.1 and (own.landed_state == mavlink2.MAV_LANDED_STATE_ON_GROUND or not own.armed
                                          or own.custom_mode in (CopterMode.RTL, CopterMode.LAND))
         if on_ground and math.hypot(own.north, own.east) < self.s.cell_size_m / 2:
-            return self._enter(Phase.DONE, f"landed home ({self.reason})", now)
+            self._landed_at = now if self._landed_at is None else self._landed_at
+            # the summary reports the vehicle as it is: wait for its disarm (immediate after an RTL landing)
+            if not own.armed or own.age(now, "heartbeat") > self.cfg.heartbeat_timeout_s:
+                return self._enter(Phase.DONE, f"landed home ({self.reason})", now)
+            if now - self._landed_at >= self.cfg.disarm_wait_s:
+                return self._enter(Phase.DONE, f"landed home ({self.reason}); vehicle still armed", now)
+            return
+        self._landed_at = None
+        if own.age(now, "heartbeat") > self.link_lost_s:
+            return self._enter(Phase.ABORTED, f"{self.reason}; vehicle silent for {self.link_lost_s:g} s: "
+                               "its own link failsafe has taken it home", now)
         if now - self._phase_since > self.cfg.return_timeout_s:
             return self._enter(Phase.ABORTED, f"not landed {self.cfg.return_timeout_s:g} s after return began", now)
         if own.custom_mode in (CopterMode.RTL, CopterMode.LAND) and own.age(now, "heartbeat") < 2.0:
@@ -380,7 +425,9 @@ class Agent:
             "counts": dict(self.counts),
             "battery_units": (None if own.battery_at is None else round(self.world.battery_units(own.energy_consumed_hj), 3)),
             "position_ned": [own.north, own.east, own.down],
-            "armed": own.armed,
+            # None when its heartbeat is stale: the last word may no longer be true
+            "armed": own.armed if own.age(now, "heartbeat") <= self.cfg.heartbeat_timeout_s else None,
+            "one_brain": self.link.one_brain.to_log(),
             "clock_rate": round(self.link.clock.rate, 4),
             "link": dict(self.link.stats),
             "shield_margin": self.shield.margin,
