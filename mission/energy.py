@@ -192,7 +192,20 @@ def induced_velocity(a: Airframe, speed_mps: float, iterations: int = 200, tol: 
         if abs(nxt - v_s) < tol:
             return nxt
         v_s = nxt
-    raise ArithmeticError("induced velocity iteration did not converge")
+    # slow flight: the map's slope tends to -1 and the iteration oscillates. v * sqrt(vx^2 +
+    # (vz + v)^2) rises strictly with v > 0, so its one root with k is found by bisection
+    lo, hi = 0.0, max(v_s, k / max(vx, 1e-300), 1.0)
+    while hi * math.sqrt(vx**2 + (vz + hi) ** 2) < k:
+        hi *= 2
+    for _ in range(400):
+        mid = 0.5 * (lo + hi)
+        if mid * math.sqrt(vx**2 + (vz + mid) ** 2) < k:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo <= tol * max(hi, 1.0):
+            break
+    return 0.5 * (lo + hi)
 
 
 def forward_power_w(a: Airframe, speed_mps: float) -> float:

@@ -76,7 +76,7 @@ class Range:
 #: physics (a multirotor's speeds, masses and sizes), so nothing impossible is accepted
 #: only to fail later.
 FIELD_RANGES: dict[str, Range] = {
-    "grid_size": Range(int, 2, 256, why="memory: per-cell tables and encoders grow with N^2"),
+    "grid_size": Range(int, 2, 128, why="memory and time: the per-cell return-energy tables grow with N^2 and take seconds to build at 128"),
     "n_drones": Range(int, 1, 250, why="MAVLink: drone k is system id k+1 and ids end at 250, docs/mavlink.md"),
     "n_tasks": Range(int, 1, 256, why="the MAVLink task board carries at most 256 tasks, docs/mavlink.md"),
     "task_length": Range(int, 1, 1_000_000, why="the task board's remaining-steps limit, docs/mavlink.md"),
@@ -100,7 +100,7 @@ FIELD_RANGES: dict[str, Range] = {
     "airframe.rotor_diameter_m": Range(float, 0.01, 10, why="physics: a multirotor's rotor"),
     "airframe.n_rotors": Range(int, 1, 32),
     "airframe.pitch_rad": Range(float, 0, math.pi / 2, high_open=True),
-    "airframe.efficiency": Range(float, 0, 1, low_open=True),
+    "airframe.efficiency": Range(float, 0.01, 1, why="physics: an overall motor and propeller efficiency"),
     "airframe.air_density": Range(float, 0.01, 5, why="physics: air from high altitude to dense cold air"),
 }
 
@@ -191,6 +191,16 @@ class Scenario:
             if name.startswith("airframe."):
                 rng.check(name, getattr(self.airframe, name.split(".", 1)[1]))
         self.airframe.validate()
+        # the power model must give finite, positive numbers for this airframe at this speed
+        # (its forward-flight fixed point does not converge for every corner of the ranges)
+        try:
+            derived = (hover_power_w(self.airframe), forward_power_w(self.airframe, self.speed_mps),
+                       joules_per_unit(self.airframe, self.p_hover, self.cell_size_m, self.speed_mps))
+        except (ArithmeticError, ValueError):
+            derived = (math.nan,)
+        if not all(math.isfinite(v) and v > 0 for v in derived):
+            fail("airframe", f"the power model (docs/mission.md) has no steady forward flight for this airframe "
+                             f"at speed_mps={self.speed_mps:g}")
         if self.task_cells is not None:
             cells = self.task_cells
             if not isinstance(cells, tuple):
