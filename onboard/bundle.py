@@ -106,14 +106,21 @@ def load_json_bounded(path: Path, max_bytes: int = _MAX_MANIFEST_BYTES, what: st
     return value
 
 
+def check_name(where: str, name: Any, what: str = "file") -> Path:
+    """A manifest-named file as a relative path, refused unless it is a plain name that
+    cannot leave the bundle (no absolute path, no '..'): checked before anything is opened."""
+    if not isinstance(name, str) or not name or len(name) > 255 or "\x00" in name:
+        raise BundleError(f"{where}: {what} name {name!r} is not a file name")
+    rel = Path(name)
+    if rel.is_absolute() or ".." in rel.parts or name.startswith("/"):
+        raise BundleError(f"{where}: {what} {name!r} points outside the bundle; refusing it")
+    return rel
+
+
 def inside(bundle: Path, name: Any, what: str = "file") -> Path:
     """The path of a manifest-named file, refused unless it is a plain relative name that
     stays inside the bundle: no absolute path, no '..', no symlink anywhere on the way."""
-    if not isinstance(name, str) or not name or len(name) > 255 or "\x00" in name:
-        raise BundleError(f"bundle {bundle}: {what} name {name!r} is not a file name")
-    rel = Path(name)
-    if rel.is_absolute() or any(part in ("..", "") for part in rel.parts) or name.startswith("/"):
-        raise BundleError(f"bundle {bundle}: {what} {name!r} points outside the bundle; refusing it")
+    rel = check_name(f"bundle {bundle}", name, what)
     root = Path(bundle)
     path = root / rel
     probe = root
@@ -155,6 +162,7 @@ def check_sections(manifest: dict[str, Any], where: str) -> None:
         bad(f"network section needs positive integers n_drones (at most {MAX_DRONES}), obs_size, n_actions and a list "
             f"of at most {MAX_HIDDEN_LAYERS} hidden widths, each in [1, {MAX_LAYER_WIDTH}]")
     for name, entry in manifest["files"].items():
+        check_name(where, name)
         if not (isinstance(entry, dict) and _is_sha256(entry.get("sha256")) and _is_int(entry.get("bytes"), 0, 1 << 40)):
             bad(f"files[{name!r}] needs a 64-hex-digit sha256 and a byte count")
     for key, entry in manifest["arrays"].items():
@@ -273,7 +281,8 @@ def _read_member(z: zipfile.ZipFile, key: str, shape: tuple[int, ...], path: Pat
             raw = m.read(want)
     except BundleError:
         raise
-    except (ValueError, zipfile.BadZipFile, EOFError, OSError, SyntaxError) as exc:  # a damaged .npy header
+    except Exception as exc:  # numpy's header parser on hostile bytes raises ValueError, SyntaxError,
+        # tokenize.TokenError, ...; whatever it is, this member is not a plain .npy array
         raise BundleError(f"{path}: array {key}: not a plain .npy array ({' '.join(str(exc).split())[:200]})") from None
     if len(raw) != want:
         raise BundleError(f"{path}: array {key} is truncated")
