@@ -96,7 +96,8 @@ def load_checkpoint(path: str | os.PathLike, scenario: Scenario | None = None,
     try:
         doc = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many kinds for a damaged file
-        raise InputError(f"{p} is not a readable modn checkpoint ({type(exc).__name__}: {str(exc)[:200]})") from None
+        first = " ".join(str(exc).split()).split(". ")[0][:120]  # torch's messages run to paragraphs
+        raise InputError(f"{p} is not a readable modn checkpoint ({type(exc).__name__}: {first})") from None
     if not isinstance(doc, dict) or doc.get("format") != CHECKPOINT_FORMAT:
         raise InputError(f"{p} is not a modn trainer checkpoint")
     version = doc.get("schema_version")
