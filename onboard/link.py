@@ -177,11 +177,14 @@ class Link:
             v.landed_state = int(msg.landed_state)
         elif kind == "NAMED_VALUE_INT":
             return self._task_value(msg, now)
+        elif kind == "PING":
+            if src != self.sysid:
+                return False
+            self.one_brain.ping(msg.time_usec, msg.target_system, msg.target_component)
         elif kind == "COMMAND_ACK":
             if src != self.sysid:
                 return False
-            self.one_brain.ack(int(msg.command), int(msg.result), msg.get_seq(), int(msg.target_system),
-                               int(msg.target_component), now)
+            self.one_brain.ack(int(msg.command), int(msg.result), int(msg.target_system), int(msg.target_component), now)
             self.acks.append(Ack(int(msg.command), int(msg.result), now))
             del self.acks[:-64]
         self.stats[f"rx_{kind.lower()}"] += 1
@@ -213,6 +216,11 @@ class Link:
             return False
         self.stats[f"tx_{msg.get_type().lower()}"] += 1
         return True
+
+    def ping(self) -> bool:
+        """The one-brain probe (onboard/one_brain.py): a PING our vehicle answers to us alone."""
+        time_usec, seq = self.one_brain.next_ping()
+        return self.send(self.mav.ping_encode(time_usec, seq, 0, 0))
 
     def sim_ms(self) -> int:
         return max(0, int(self.clock.now() * 1000)) & 0xFFFFFFFF

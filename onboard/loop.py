@@ -163,6 +163,8 @@ class Agent:
         now = self.link.clock.now()
         if self.link.one_brain.conflict is not None and not self.finished:
             return self._refuse(now)
+        if self.link.clock.synced:
+            self.link.one_brain.probe(now, self.link.ping)  # a twin hears our vehicle's answers (onboard/one_brain.py)
         if self.link.clock.synced and now >= self._next_heartbeat:
             self.link.heartbeat()
             self._next_heartbeat = now + 1.0

@@ -52,6 +52,7 @@ class CommandHandler:
             "MISSION_REQUEST_LIST": self._mission_list,
             "MISSION_COUNT": self._mission_upload,
             "MISSION_CLEAR_ALL": self._mission_clear,
+            "PING": self._ping,
         }
 
     def addressed(self, msg) -> bool:
@@ -78,6 +79,14 @@ class CommandHandler:
 
     def _heartbeat(self, msg, now):
         return []
+
+    def _ping(self, msg, now):
+        """A ping request (target 0/0) is answered to its sender, as ArduPilot does. On the
+        simulated shared network only this vehicle's own system answers it, so one
+        companion's ping does not make every vehicle of the fleet reply."""
+        if (msg.target_system, msg.target_component) != (0, 0) or msg.get_srcSystem() != self.v.sysid:
+            return []
+        return [M.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent())]
 
     def _command_long(self, msg, now):
         p = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]

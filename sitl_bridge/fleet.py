@@ -362,6 +362,8 @@ class Fleet:
                 self.peers.append(addr)
             for frame in router.read(data):
                 msg, raw = frame.msg, frame.raw
+                if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() != VEHICLE_COMPONENT:
+                    self._forward(raw, addr)
                 for i in self._targets(msg):
                     for t in self.members[i].link.schedule(now, "up"):
                         if t <= now:
@@ -369,6 +371,18 @@ class Fleet:
                         else:
                             heapq.heappush(self._queue, (t, next(self._seq), "up", i, raw))
         self._flush(batch)
+
+    def _forward(self, raw: bytes, source) -> None:
+        """A companion's (or ground station's) HEARTBEAT goes on to every other endpoint, as
+        ArduPilot's MAVLink routing forwards broadcast messages to every link but the one
+        they came from: so a second companion on one system id hears the first
+        (onboard/one_brain.py)."""
+        for addr in self.outs + self.peers:
+            if addr != source:
+                try:
+                    self._sock.sendto(raw, addr)
+                except OSError:
+                    pass
 
     def _targets(self, msg) -> list[int]:
         ts = getattr(msg, "target_system", None)
