@@ -116,6 +116,9 @@ class Agent:
         self.stop_requested: str | None = None  # set from a signal handler: end the loop cleanly
         self._landed_at: float | None = None
         self._refusal: Pending | None = None  # RTL sent when another companion is found in the air
+        self._refuse_since: float | None = None
+        self._refuse_wall = 0.0
+        self._announced = False
 
     # ------------------------------------------------------------------ main loop
     @property
@@ -341,9 +344,19 @@ class Agent:
         same request from both brains, so they cannot fight over it), then ends."""
         why = f"refusing to command drone {self.drone}: {self.link.one_brain.conflict}"
         own = self.link.own
-        if self._refusal is None:
+        if self._refuse_since is None:
+            self._refuse_since, self._refuse_wall = now, self.wall.monotonic()
             self.log.write({"t": round(now, 3), "one_brain": self.link.one_brain.to_log()})
             self.vehicle.stop()
+        if not self._announced:
+            # announce ourselves (a heartbeat, not a command) so the twin refuses too, whoever heard
+            # whom first; it needs our vehicle's address, so wait a moment for it if need be
+            self._announced = self.link.heartbeat()
+            waited_wall = self.wall.monotonic() - self._refuse_wall
+            if (not self._announced and now - self._refuse_since < self.cfg.heartbeat_timeout_s
+                    and waited_wall < self.cfg.connect_timeout_wall_s):
+                return
+        if self._refusal is None:
             if not (own.armed and -own.down > 0.5) or own.custom_mode in (CopterMode.RTL, CopterMode.LAND):
                 return self._enter(Phase.ABORTED, why, now)
             self._refusal = self.vehicle.return_to_launch()

@@ -7,6 +7,8 @@ lands when the tasks are done or a failsafe fires. One JSON line per decision go
 """
 from __future__ import annotations
 
+import sys
+
 from mission.errors import InputError
 
 
@@ -65,4 +67,6 @@ def run(args) -> int:
         log.close()
         link.close()
     print_json({"summary": summary})
+    if summary["one_brain"]["conflict"]:  # the operator must act: say it where a person looks
+        print(f"modn onboard: {summary['reason']}", file=sys.stderr)
     return 0 if summary["ok"] else 1

@@ -164,3 +164,47 @@ def test_without_forwarded_heartbeats_the_vehicles_acks_give_the_second_brain_aw
         assert "refusing to command drone 0" in flight.agents[0].reason
     finally:
         flight.close()
+
+
+# ------------------------------------------------------------------ as processes: the issue's example
+def test_two_modn_onboard_processes_for_one_drone_both_refuse_and_exit_non_zero(rts, tmp_path):
+    """Two `modn onboard --drone 0` against a `modn sitl` fleet on loopback: neither flies."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    _, bundle = rts
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+
+    def start(*args):
+        return subprocess.Popen([sys.executable, "-m", "modn", *args], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, env=env)
+
+    from wire.address import free_udp_port
+
+    ports = [free_udp_port(), free_udp_port()]
+    # the fleet first (on a loaded machine its start-up must not eat the companions' connect timeout)
+    fleet = start("sitl", "--scenario", "tiny", "--seed", "3", "--speed", "2", "--duration", "300",
+                  "--report", str(tmp_path / "truth.json"), *[a for port in ports for a in ("--out", f"udp:127.0.0.1:{port}")])
+    agents = []
+    try:
+        assert json.loads(fleet.stdout.readline())["event"] == "started"
+        agents = [start("onboard", "--bundle", str(bundle), "--drone", "0", "--connect", f"udpin:127.0.0.1:{port}",
+                        "--speed", "2", "--timeout", "90") for port in ports]
+        results = [p.communicate(timeout=120) for p in agents]
+        for p, (out, err) in zip(agents, results):
+            summary = json.loads(out.strip().splitlines()[-1])["summary"]
+            assert p.returncode == 1 and summary["phase"] == "aborted", (summary, err[-500:])
+            assert "refusing to command drone 0" in err and "refusing to command drone 0" in summary["reason"], summary
+        # (the processes start seconds apart on a loaded machine: the first may already be in the air,
+        # then both refuse and the vehicle flies its own RTL, as in the in-flight test above)
+    finally:
+        for p in agents + [fleet]:
+            if p.poll() is None:
+                p.terminate()
+                try:
+                    p.communicate(timeout=10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
