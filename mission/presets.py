@@ -55,7 +55,10 @@ def get(name: str, authors_code: bool = False) -> Scenario:
             text = path.read_text()
         except OSError as exc:
             raise InputError(f"cannot read scenario file {name}: {exc.strerror}") from None
-        s = Scenario.from_json(text)
+        try:
+            s = Scenario.from_json(text)
+        except InputError as exc:  # name the file once, then what is wrong in it
+            raise InputError(f"scenario file {name}: {exc}") from None
     else:
         raise InputError(f"unknown scenario {name!r}; presets: {', '.join(PRESETS)} (or a scenario .json file)")
     if authors_code:

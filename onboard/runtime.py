@@ -139,7 +139,10 @@ def load_bundle(path, drone: int | None = None, scenario: Scenario | None = None
     if scenario is not None and scenario.to_dict() != own.to_dict():
         raise BundleError(f"bundle {bundle} is for scenario {own.name!r}, not the requested {scenario.name!r}; "
                           f"fields that differ: {', '.join(_scenario_diff(own, scenario))}")
-    check_encoder(manifest, own)
+    try:
+        check_encoder(manifest, own)
+    except BundleError as exc:  # name the bundle once
+        raise BundleError(f"bundle {bundle}: {exc}") from None
     n = manifest["network"].get("n_drones")
     if n != own.n_drones:
         raise BundleError(f"bundle {bundle}: network has {n!r} drones, the scenario {own.n_drones}")

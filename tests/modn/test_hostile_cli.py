@@ -74,3 +74,10 @@ def test_scenario_fields_shows_every_range():
     assert p.returncode == 0
     assert "n_drones" in p.stdout and "Valid: integer in [1, 250]" in p.stdout
     assert "airframe.mass_kg" in p.stdout and "Valid: finite number in [0.01, 1000]" in p.stdout
+
+
+def test_errors_in_a_scenario_file_name_the_file_once(tmp_path):
+    f = tmp_path / "s.json"
+    f.write_text('{"n_drones": 300}')
+    line = _one_line_refusal(modn("scenario", "--scenario", str(f)), "'n_drones'")
+    assert line.count(str(f)) == 1
