@@ -34,7 +34,6 @@ MANIFEST = "manifest.json"
 WEIGHTS = "weights.npz"
 _MAX_MANIFEST_BYTES = 16 * 1024 * 1024  # a manifest is a few kB; refuse to parse anything absurd
 _ZIP_MAGIC = b"PK\x03\x04"
-_NPY_MAGIC = b"\x93NUMPY"
 
 
 class BundleError(InputError):
