@@ -36,6 +36,7 @@ def test_ten_grid8_missions_back_to_back_keep_memory_and_descriptors_flat(untrai
         assert report["drones_home"] == 26 and report["reserve_violations"] == 0, report["onboard"][:2]
         assert all(o["exit_code"] == 0 and not o["exceptions"] for o in report["onboard"]), report["onboard"]
         samples.append((_rss_kb(), _fds(), threading.active_count()))
+    print("soak (rss_kb, fds, threads) after each mission:", samples)  # shown with -s
     rss, fds, threads = zip(*samples)
     assert len(set(fds)) == 1, fds          # no socket or log left open by any mission
     assert len(set(threads)) == 1, threads  # no thread left running
