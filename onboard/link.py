@@ -30,6 +30,7 @@ from wire.taskboard import TaskBoard, message_name
 
 from .clock import SimClock
 from .transport import drain, open_transport
+from .one_brain import OneBrain
 
 
 def parse_url(url: str) -> tuple[str, int]:
@@ -106,6 +107,7 @@ class Link:
         self.vehicles = {sysid_of(i): VehicleTelemetry(sysid_of(i)) for i in range(n_vehicles)}
         self.tasks = TaskBoard()
         self.acks: list[Ack] = []
+        self.one_brain = OneBrain(self.sysid)  # a second companion on our system id (onboard/one_brain.py)
 
     def __repr__(self) -> str:  # never show the key
         return f"Link(drone={self.drone}, address={self.address}, signed={self._key is not None})"
@@ -140,6 +142,8 @@ class Link:
         """Route a decoded frame into typed telemetry; values that cannot be true are dropped."""
         src, comp = msg.get_srcSystem(), msg.get_srcComponent()
         v = self.vehicles.get(src)
+        if src == self.sysid and comp == COMPANION_COMPONENT:  # never our own echo: another brain
+            self.one_brain.companion_frame(msg.get_type())
         if v is None or comp != VEHICLE_COMPONENT or (self.own_only and src != self.sysid):
             self.stats["foreign"] += 1  # other companions, ground stations, or spoofed ids
             return False
@@ -189,9 +193,14 @@ class Link:
                 self.stats["invalid_values"] += 1  # a count never falls
                 return False
             v.image_count, v.image_ms = int(count), int(msg.time_boot_ms)
+        elif kind == "PING":
+            if src != self.sysid:
+                return False
+            self.one_brain.ping(msg.time_usec, msg.target_system, msg.target_component)
         elif kind == "COMMAND_ACK":
             if src != self.sysid:
                 return False
+            self.one_brain.ack(int(msg.command), int(msg.result), int(msg.target_system), int(msg.target_component), now)
             self.acks.append(Ack(int(msg.command), int(msg.result), now))
             del self.acks[:-64]
         self.stats[f"rx_{kind.lower()}"] += 1
@@ -236,6 +245,11 @@ class Link:
         return self.send(self.mav.named_value_float_encode(int(at * 1000) & 0xFFFFFFFF, name.encode(), float(value)),
                          at=at)
 
+    def ping(self) -> bool:
+        """The one-brain probe (onboard/one_brain.py): a PING our vehicle answers to us alone."""
+        time_usec, seq = self.one_brain.next_ping()
+        return self.send(self.mav.ping_encode(time_usec, seq, 0, 0))
+
     def sim_ms(self) -> int:
         return max(0, int(self.clock.now() * 1000)) & 0xFFFFFFFF
 
@@ -245,7 +259,10 @@ class Link:
 
     def command(self, command: int, *params: float) -> bool:
         p = list(params) + [0.0] * (7 - len(params))
-        return self.send(self.mav.command_long_encode(self.sysid, VEHICLE_COMPONENT, command, 0, *p))
+        sent = self.send(self.mav.command_long_encode(self.sysid, VEHICLE_COMPONENT, command, 0, *p))
+        if sent:
+            self.one_brain.sent(command, self.clock.now())
+        return sent
 
     def position_target(self, north: float, east: float, down: float) -> bool:
         if not all(math.isfinite(c) for c in (north, east, down)):

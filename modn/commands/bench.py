@@ -70,8 +70,11 @@ def run(args) -> int:
         if args.bundle:
             from onboard.runtime import load_bundle
 
-            load_bundle(args.bundle)  # verify everything before spending minutes on it
-            bundle = Path(args.bundle)
+            from onboard.bundle import check_onnx_section
+
+            bundle = Path(os.path.abspath(args.bundle))  # relative to where modn was started
+            rt = load_bundle(bundle)  # verify everything before spending minutes on it
+            check_onnx_section(rt.manifest, str(bundle / "manifest.json"))
             report = run_bench(bundle, **options)
         else:
             s = scenario_from_args(args)
