@@ -123,13 +123,7 @@ def export_bundle(scenario: Scenario, qnet, out_dir, provenance: dict[str, Any] 
     if parity_states < 1:
         raise InputError(f"parity_states must be >= 1, got {parity_states}")
     weights = _check_network(scenario, qnet)
-    if out.exists() and not force:
-        raise InputError(f"{out} already exists; pass --force to replace it")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o777 & ~umask)  # mkdtemp's 0700 would make the bundle private to its writer
+    tmp = new_stage(out, force)
     try:
         files, arrays, onnx_info = _write_files(tmp, scenario, qnet, weights)
         network = network_section(scenario.n_drones, qnet.obs_size, qnet.hidden, qnet.n_actions)
@@ -199,3 +193,17 @@ def export_untrained(scenario: Scenario, out_dir, seed: int = 0, hidden: tuple[i
     qnet = untrained_network(scenario, seed, hidden)
     provenance = {"untrained": True, "seed": seed, "note": "random initial weights (nn.Linear init), not a trained policy"}
     return export_bundle(scenario, qnet, out_dir, provenance, **kwargs)
+
+
+def new_stage(out: Path, force: bool) -> Path:
+    """A fresh staging folder beside ``out`` (same file system, so the final rename is atomic),
+    refusing an existing ``out`` unless ``force``. Nothing is written to ``out`` itself until
+    the staged bundle has passed its checks."""
+    if out.exists() and not force:
+        raise InputError(f"{out} already exists; pass --force to replace it")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(stage, 0o777 & ~umask)  # mkdtemp's 0700 would make the bundle private to its writer
+    return stage

@@ -9,9 +9,7 @@ so a failure leaves nothing half-written and an existing OUT untouched.
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -122,13 +120,9 @@ def export_target(src, out, target: str, quant: str = "float32", drone: int | No
         raise InputError(f"--int8-min-agreement must be in [0.5, 1], got {int8_min_agreement}")
     if parity_states < 10:
         raise InputError(f"--parity-states must be >= 10 for a target, got {parity_states}")
-    if out.exists() and not force:
-        raise InputError(f"{out} already exists; pass --force to replace it")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(stage, 0o777 & ~umask)
+    from export.bundle_writer import new_stage
+
+    stage = new_stage(out, force)
     try:
         _stage_bundle(src, stage, checkpoint, parity_states_bundle, seed)
         try:
