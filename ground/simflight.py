@@ -59,8 +59,13 @@ class _SendTo:
 
 def memory_link(net: MemoryNet, clock: ManualClock, drone: int, n: int, speed: float,
                 signing_key: bytes | None = None) -> Link:
-    """An onboard Link whose socket is a memory endpoint and whose wall clock is ``clock``."""
-    address = ("127.0.0.1", COMPANION_BASE_PORT + drone)
+    """An onboard Link whose socket is a memory endpoint and whose wall clock is ``clock``:
+    drone k's companion at COMPANION_BASE_PORT + k, or (a second companion for the same drone,
+    as the one-brain tests start) the next port of the memory network that is free."""
+    port = COMPANION_BASE_PORT + drone
+    while ("127.0.0.1", port) in net.queues:
+        port += 1000
+    address = ("127.0.0.1", port)
     return Link(drone, n, f"udpin:{address[0]}:{address[1]}", signing_key=signing_key,
                 clock=OnboardClock(speed, source=clock), sock=net.endpoint(address))
 
