@@ -34,7 +34,7 @@ def drone_onnx_name(k: int) -> str:
     return f"drone_{k}.onnx"
 
 
-def _json_default(o: Any):
+def json_default(o: Any):
     if isinstance(o, (np.integer,)):
         return int(o)
     if isinstance(o, (np.floating,)):
@@ -88,7 +88,7 @@ def _write_files(tmp: Path, s: Scenario, qnet, weights: dict[str, np.ndarray]):
 
 
 def _write_manifest(tmp: Path, manifest: dict[str, Any]) -> None:
-    (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2, default=_json_default) + "\n", encoding="utf-8")
+    (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2, default=json_default) + "\n", encoding="utf-8")
 
 
 def _is_bundle(path: Path) -> bool:
@@ -98,7 +98,7 @@ def _is_bundle(path: Path) -> bool:
         return False
 
 
-def _place(tmp: Path, out: Path, force: bool) -> None:
+def place_bundle(tmp: Path, out: Path, force: bool) -> None:
     if out.exists():
         if not force:
             raise InputError(f"{out} already exists; pass --force to replace it")
@@ -128,14 +128,14 @@ def export_bundle(scenario: Scenario, qnet, out_dir, provenance: dict[str, Any] 
         files, arrays, onnx_info = _write_files(tmp, scenario, qnet, weights)
         network = network_section(scenario.n_drones, qnet.obs_size, qnet.hidden, qnet.n_actions)
         manifest = build_manifest(scenario, network, files, arrays, onnx_info, dict(provenance or {}))
-        json.dumps(manifest, default=_json_default)  # fail on bad provenance before any parity work
+        json.dumps(manifest, default=json_default)  # fail on bad provenance before any parity work
         _write_manifest(tmp, manifest)
         manifest["parity"] = run_parity(qnet, tmp, manifest, n_states=parity_states, seed=seed)
         if not manifest["parity"]["passed"]:
             failed = {k: v for k, v in manifest["parity"]["runtimes"].items() if not v["passed"]}
             raise RuntimeError(f"parity check failed, bundle not written: {json.dumps(failed)}")
         _write_manifest(tmp, manifest)
-        _place(tmp, out, force)
+        place_bundle(tmp, out, force)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)

@@ -65,6 +65,11 @@ class PolicyRuntime:
         return f"PolicyRuntime(scenario={self.scenario.name!r}, drones={self.drones})"
 
     # ---------------------------------------------------------------- one drone
+    def layers(self, drone: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Drone ``drone``'s network as [(w (in, out), b (out,)) float32] per layer: what the
+        generated targets (export/targets/) are built and checked from."""
+        return list(self._single[self._slot(drone)])
+
     def _slot(self, drone: int | None) -> int:
         if drone is None:
             if len(self.drones) != 1:

@@ -77,7 +77,7 @@ def _generate_c(s: Scenario, rt, drones, quant: str, margin: float, note: str, s
                 n_states: int, min_agreement: float) -> dict[str, Any]:
     from .c_parity import c_parity
 
-    layers = {d: [(w, b) for w, b in rt._single[rt.drones.index(d)]] for d in drones}
+    layers = {d: rt.layers(d) for d in drones}
     float_bytes = sum(float_flash_bytes(L) for L in layers.values())
     nets: dict[int, list] = layers
     if quant == "int8":
@@ -107,7 +107,7 @@ def export_target(src, out, target: str, quant: str = "float32", drone: int | No
                   parity_states: int = DEFAULT_STATES, seed: int = 0, checkpoint=None,
                   parity_states_bundle: int = 10_000, int8_min_agreement: float = 0.995) -> dict[str, Any]:
     """Write OUT = the bundle of SRC plus the ``target`` files; returns the new manifest."""
-    from export.bundle_writer import _json_default, _place
+    from export.bundle_writer import json_default, place_bundle
 
     src, out = Path(src), Path(out)
     if target not in TARGETS:
@@ -146,9 +146,9 @@ def export_target(src, out, target: str, quant: str = "float32", drone: int | No
         for name in info["files"]:
             manifest["files"][name] = {"sha256": sha256_file(stage / name), "bytes": (stage / name).stat().st_size}
         manifest.setdefault("targets", {})[target] = info
-        (stage / MANIFEST).write_text(json.dumps(manifest, indent=2, default=_json_default) + "\n", encoding="utf-8")
+        (stage / MANIFEST).write_text(json.dumps(manifest, indent=2, default=json_default) + "\n", encoding="utf-8")
         try:
-            _place(stage, out, force)
+            place_bundle(stage, out, force)
         except ValueError as exc:
             raise InputError(str(exc)) from None
     finally:

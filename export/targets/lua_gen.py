@@ -80,7 +80,7 @@ def generate_lua(s: Scenario, rt, drones, margin: float, note: str, stage, seed:
     from .lua_parity import lua_parity
     from .states import sample_world_states
 
-    nets = {d: [(w, b) for w, b in rt._single[rt.drones.index(d)]] for d in drones}
+    nets = {d: rt.layers(d) for d in drones}
     (stage / LUA).write_text(source(s, nets, margin, note), encoding="utf-8")
     parity = lua_parity(s, rt, stage / LUA, drones, sample_world_states(s, n_states, seed), margin)
     if not parity["passed"]:

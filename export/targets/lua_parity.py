@@ -133,7 +133,7 @@ def run_lua(lua_file: Path, s: Scenario, states: WorldStates, obs: np.ndarray, r
 def lua_parity(s: Scenario, rt, lua_file: Path, drones, states: WorldStates, margin: float) -> dict:
 
     obs = states.obs(s)
-    rows = rows_per_tick(max(rt._single[0][i][0].shape[0] for i in range(rt.n_layers)))
+    rows = rows_per_tick(max(w.shape[0] for w, _ in rt.layers(rt.drones[0])))
     got = run_lua(Path(lua_file), s, states, obs, rows)
     q_ref, executed, alternative = onboard_decisions(s, rt, states, drones, margin)
     top2 = np.sort(q_ref, axis=-1)[..., -2:]
