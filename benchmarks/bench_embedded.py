@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import tempfile
 from pathlib import Path
 
 from bench.c_host import measure
+from bench.machine import CpuWatch, describe, machine_facts
 from bench.mcu import mcu_section
 from export.bundle_writer import export_untrained
 from export.targets.build import export_target
@@ -49,8 +49,8 @@ def one(bundle: Path, name: str, tmp: Path, repeats: int, mcu_states: int) -> di
     return r
 
 
-def markdown(rows: list[dict], argv: str) -> str:
-    out = [f"Command: `{argv}` ({os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at the end).", "",
+def markdown(rows: list[dict], argv: str, machine: str) -> str:
+    out = [f"Command: `{argv}`. Machine (measured): {machine}.", "",
            "| scenario | numpy decision µs | C modn_act µs | C / numpy speed-up | numpy + shield µs | C modn_decide µs | speed-up |",
            "|---|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
@@ -95,14 +95,15 @@ def main() -> int:
     p.add_argument("--mcu-states", type=int, default=300, help="states run on each emulated board")
     p.add_argument("--out", default=None, help="write DIR/embedded.json and DIR/embedded.md")
     args = p.parse_args()
-    with tempfile.TemporaryDirectory(prefix="modn-bench-embedded-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="modn-bench-embedded-") as tmp, CpuWatch() as watch:
         tmp = Path(tmp)
         g8 = Path(args.grid8_bundle) if args.grid8_bundle else tmp / "grid-8"
         if not args.grid8_bundle:
             export_untrained(presets.get("grid-8"), g8, parity_states=500)
         rows = [one(Path(args.bundle), "paper-fixed", tmp, args.repeats, args.mcu_states),
                 one(g8, "grid-8 (K=26)", tmp, args.repeats, args.mcu_states)]
-    text = markdown(rows, "python benchmarks/bench_embedded.py " + " ".join(sys.argv[1:]))
+    text = markdown(rows, "python benchmarks/bench_embedded.py " + " ".join(sys.argv[1:]),
+                    describe(machine_facts(), watch.result()))  # bench/machine.py
     print(text)
     if args.out:
         out = Path(args.out)
