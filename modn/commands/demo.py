@@ -8,6 +8,7 @@ and fly it on a simulated MAVLink fleet — every number beside random play and 
 from __future__ import annotations
 
 import dataclasses
+import json
 import time
 from pathlib import Path
 
@@ -32,7 +33,6 @@ def run(args) -> int:
     from trainer.run import Budget, train
     from export.bundle_writer import export_run
     from ground.fly import fly_mission, format_report
-    from mission.errors import InputError
     from modn.commands.train import format_eval
 
     s = scenario_from_args(args)
@@ -71,7 +71,6 @@ def run(args) -> int:
 
     print(f"flight picture: {plot_flight(out / 'flight', out / 'flight' / 'flight.png')}")
     # one page of all of the above (docs/report.md); its path alone is the last line printed
-    import json
     from bench.machine import machine_facts
     from report import write_report
 

@@ -46,7 +46,6 @@ def run(args) -> int:
     from mission import presets
     from mission.missions import read_mission_file
     from ground.fly import fly_mission, format_report
-    from mission.errors import InputError
 
     scenario, missions = None, None
     if args.mission:
