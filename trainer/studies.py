@@ -22,6 +22,7 @@ from mission import Scenario, presets
 from mission.errors import InputError
 
 from .hyper import PROFILES
+from .durable import atomic_write_text
 from .run import Budget, write_json
 from .study_task import RunSpec
 
@@ -163,9 +164,7 @@ def run_study(study: Study, out: str | os.PathLike, seeds: int, budget_s: float 
            "env_steps_per_run": steps, "scenario_changes": list(scenario_changes),
            "eval_missions": eval_missions, "profiles": {k: PROFILES[k].to_dict() for k in ("fast", "wide")}, "rows": rows}
     write_json(out / "results.json", doc)
-    tmp = out / ".results.md.tmp"
-    tmp.write_text(results_markdown(doc))
-    os.replace(tmp, out / "results.md")
+    atomic_write_text(out / "results.md", results_markdown(doc))
     _plots(study, out)
     return doc
 

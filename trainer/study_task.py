@@ -18,6 +18,7 @@ from pathlib import Path
 
 from mission import Scenario
 
+from .durable import atomic_write
 from .hyper import Hyper
 from .run import Budget, train
 
@@ -82,6 +83,4 @@ def store_run_files(run_dir: str | os.PathLike, files: dict[str, bytes]) -> None
         path.parent.mkdir(parents=True, exist_ok=True)
         if path.is_file() and path.read_bytes() == files[name]:
             continue
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        tmp.write_bytes(files[name])
-        os.replace(tmp, path)
+        atomic_write(path, lambda tmp, data=files[name]: tmp.write_bytes(data))
