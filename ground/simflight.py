@@ -149,19 +149,19 @@ class SimFlight:
     def _vehicle_link(self, k: int, s: Scenario, speed: float, signing_key) -> Link:
         """Drone k's companion on its own vehicle's endpoint (a udpin link on the memory network)."""
         tlog = self.tlogs[k] if self.tlogs else None
-        link = Link(k, s.n_drones, "udpin:127.0.0.1:0", signing_key=signing_key,
-                    clock=OnboardClock(speed, source=self.clock), own_only=True, flag="--autopilot", tlog=tlog)
-        link.sock.close()
-        link.sock = self.net.endpoint(link.address)
-        return link
+        # addresses of the memory network only: never taken from a real socket, whose port the
+        # OS may hand out again to the next one (two links on one memory address)
+        address = ("127.0.0.3", 7000 + k)
+        return Link(k, s.n_drones, f"udpin:{address[0]}:{address[1]}", signing_key=signing_key,
+                    clock=OnboardClock(speed, source=self.clock), own_only=True, flag="--autopilot", tlog=tlog,
+                    sock=self.net.endpoint(address))
 
     def _fleet_link(self, k: int, s: Scenario) -> FleetLink:
         m = self.missions
         fl = FleetLink(k, s, "udpout:127.0.0.1:9", self.links[k], m.task_xy[0], m.lengths[0],
                        tlog=self.tlogs[k] if self.tlogs else None)
-        address = fl.sock.getsockname()
-        fl.sock.close()
-        fl.sock = _SendTo(self.net.endpoint(address), HUB_ADDRESS)
+        fl.sock.close()  # the memory network carries it instead (an address of its own, as above)
+        fl.sock = _SendTo(self.net.endpoint(("127.0.0.4", 7000 + k)), HUB_ADDRESS)
         return fl
 
     def now(self) -> float:
