@@ -123,6 +123,7 @@ def train(run_dir: str | os.PathLike, scenario: Scenario | None, hyper: Hyper | 
             raise InputError(f"{run_dir} already holds a training run; use --resume to continue it or choose another --out")
         (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
         write_json(run_dir / "config.json", {"scenario": scenario.to_dict(), "hyper": hyper.to_dict(),
+                                             "budget": dataclasses.asdict(budget),
                                              "versions": versions(), "command": sys.argv[1:]})
         ckpt = None
 

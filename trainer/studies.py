@@ -1,7 +1,7 @@
 """The paper's five studies (docs/mission.md, "Presets") as data, and the runner that trains them and writes
 a results table (Markdown + JSON) and plots.
 
-Every variant trains with the ``fast`` profile (``wide`` for random task cells) plus the variant's own change (the
+Every variant trains with the ``fast`` profile (``wide`` for the length-location study's random task cells) plus the variant's own change (the
 paper's profile needs days here), for a budget per run (wall-clock seconds, or collected
 transitions, which make the results independent of the machine) and several seeds.
 Each (variant, seed) training is a task (trainer/study_task.py) run here or on Ray workers
@@ -33,6 +33,11 @@ class Variant:
     scenario: Scenario
     hyper_changes: dict = field(default_factory=dict)
     claim: str = ""
+    profile: str | None = None  # None: `fast` for fixed task cells, `wide` for random ones
+
+
+def _profile(v: Variant) -> str:
+    return v.profile or ("fast" if v.scenario.task_cells is not None else "wide")
 
 
 @dataclass(frozen=True)
@@ -64,14 +69,20 @@ def _length_location() -> Study:
     return Study("length-location", "Length / location study, 5x5, K = 4", v, (("all", tuple(names)),))
 
 
+#: the studies over fleet size (density, grid, reward) train every variant with `fast`: one profile
+#: over K and N keeps each sweep a sweep of K or N alone, and `wide`'s 128-wide networks cost 2.4x
+#: per transition at K = 10 and about 10x at K = 26 (docs/reproduction.md, "Budgets")
+FLEET_PROFILE = "fast"
+
+
 def _density() -> Study:
-    v = tuple(Variant(f"K={k}", _p(f"density-{k}"), {}, "near 100 % success at K = 10" if k == 10 else "")
-              for k in (2, 4, 6, 8, 10))
+    v = tuple(Variant(f"K={k}", _p(f"density-{k}"), {}, "near 100 % success at K = 10" if k == 10 else "",
+                      FLEET_PROFILE) for k in (2, 4, 6, 8, 10))
     return Study("density", "Task density, 5x5, random cells and lengths", v, (("all", tuple(x.name for x in v)),))
 
 
 def _grid() -> Study:
-    v = tuple(Variant(f"N={n}", _p(f"grid-{n}"), {}, "individual reward stays near 100 %")
+    v = tuple(Variant(f"N={n}", _p(f"grid-{n}"), {}, "individual reward stays near 100 %", FLEET_PROFILE)
               for n in (5, 6, 7, 8))
     return Study("grid", "Grid size, random cells and lengths, (N, K) = (5,10) (6,15) (7,20) (8,26)", v,
                  (("all", tuple(x.name for x in v)),))
@@ -85,7 +96,7 @@ def _reward() -> Study:
         for reward in ("individual", "shared"):
             claim = ("stays near 100 %" if reward == "individual" else "collapses as N grows, more steps") \
                 if label.startswith("N=") else ""
-            v.append(Variant(f"{label} {reward}", _p(preset, reward), {}, claim))
+            v.append(Variant(f"{label} {reward}", _p(preset, reward), {}, claim, FLEET_PROFILE))
             pair.append(v[-1].name)
         groups.append((label.replace("=", ""), tuple(pair)))
     return Study("reward", "Individual vs shared reward on the density and grid studies", tuple(v), tuple(groups))
@@ -119,7 +130,7 @@ def plan_runs(study: Study, out: Path, seeds: int, budget: Budget, eval_missions
     """Every (variant, seed) training of a study as a task; the variant fixes the reward mode."""
     specs = []
     for v in study.variants:
-        profile = "fast" if v.scenario.task_cells is not None else "wide"
+        profile = _profile(v)
         for seed in range(seeds):
             hyper = dataclasses.replace(PROFILES[profile], seed=seed, eval_missions=min(eval_missions, 100),
                                         final_eval_missions=eval_missions, **v.hyper_changes)
@@ -132,10 +143,13 @@ def plan_runs(study: Study, out: Path, seeds: int, budget: Budget, eval_missions
 
 def run_study(study: Study, out: str | os.PathLike, seeds: int, budget_s: float | None, eval_missions: int,
               progress: bool = True, log=print, scenario_changes: tuple[str, ...] | list[str] = (),
-              steps: int | None = None, runner=None) -> dict:
+              steps: int | None = None, runner=None, reuse: list[Path] | tuple = ()) -> dict:
     """Train what is not trained yet (on ``runner``: this process by default, or Ray workers,
-    trainer/distributed.py), then gather every run into results.json, results.md and plots."""
+    trainer/distributed.py), then gather every run into results.json, results.md and plots.
+    A training equal to a finished one (here or in a ``reuse`` study directory) is copied, and
+    equal trainings within the study train once (trainer/run_reuse.py)."""
     from .distributed import SerialRunner
+    from .run_reuse import copy_run, finished_runs, spec_key
 
     out = Path(out)
     budget = Budget(time_s=budget_s, env_steps=steps)
@@ -148,6 +162,7 @@ def run_study(study: Study, out: str | os.PathLike, seeds: int, budget_s: float 
     for spec in specs:
         if spec not in todo:
             log(f"[{study.name}] {spec.label}: done before, reusing {spec.run_dir}")
+    todo, later = _same_trainings(study, todo, finished_runs([out, *reuse]), copy_run, spec_key, log)
     runner = runner or SerialRunner(progress)
     for n, (spec, result) in enumerate(runner.run(todo), 1):
         ev = result["eval"]
@@ -155,6 +170,9 @@ def run_study(study: Study, out: str | os.PathLike, seeds: int, budget_s: float 
         log(f"[{study.name}] {n}/{len(todo)} {spec.label} ({spec.scenario.reward_mode}): greedy "
             f"{100 * ev['success_rate']:.0f} % / {ev['mean_steps']:.1f} steps, {ev['env_steps']} env steps, "
             f"{ev['wall_time_s']:.0f} s ({result['cpu_s']:.0f} CPU s) on {result['host']}{retried}")
+    for source, spec in later:
+        copy_run(Path(source.run_dir), Path(spec.run_dir))
+        log(f"[{study.name}] {spec.label}: the same training as {source.label}, copied")
     rows = []
     for v in study.variants:
         dirs = [Path(s.run_dir) for s in specs if s.variant == v.name]
@@ -167,6 +185,23 @@ def run_study(study: Study, out: str | os.PathLike, seeds: int, budget_s: float 
     atomic_write_text(out / "results.md", results_markdown(doc))
     _plots(study, out)
     return doc
+
+
+def _same_trainings(study: Study, todo: list[RunSpec], finished: dict, copy_run, spec_key, log):
+    """Split the runs to train into: copied now from an equal finished run, trained, and copied
+    after training from an equal run of this study (returned as (source, copy) pairs)."""
+    train, later, first = [], [], {}
+    for spec in todo:
+        key, fresh = spec_key(spec), not Path(spec.run_dir).exists()  # an interrupted run resumes
+        if fresh and key in finished:
+            copy_run(finished[key], Path(spec.run_dir))
+            log(f"[{study.name}] {spec.label}: the same training as {finished[key]}, copied")
+        elif fresh and key in first:
+            later.append((first[key], spec))
+        else:
+            first.setdefault(key, spec)
+            train.append(spec)
+    return train, later
 
 
 def budget_text(doc: dict) -> str:
@@ -195,7 +230,7 @@ def _last_window_success(run_dir: Path) -> float:
 def _row(v: Variant, evals: list[dict], windows: list[float]) -> dict:
     b = evals[0]["baselines"]
     return {"variant": v.name, "scenario": v.scenario.name, "reward_mode": v.scenario.reward_mode,
-            "hyper_changes": v.hyper_changes, "claim": v.claim,
+            "hyper_changes": v.hyper_changes, "claim": v.claim, "profile": _profile(v),
             "success": _mean_std([e["success_rate"] for e in evals]),
             "steps": _mean_std([e["mean_steps"] for e in evals]),
             "train_window_success": _mean_std(windows),
@@ -211,8 +246,8 @@ def _row(v: Variant, evals: list[dict], windows: list[float]) -> dict:
 def results_markdown(doc: dict) -> str:
     lines = [f"# {doc['title']}", "",
              f"Greedy evaluation on {doc['eval_missions']} held-out missions, mean ± std over {doc['seeds']} seed(s), "
-             f"{budget_text(doc)} of training per run (profile `fast` for fixed task cells, `wide` for random "
-             "ones, plus the variant's change). "
+             f"{budget_text(doc)} of training per run (profile `fast`, but `wide` for the random task cells "
+             "of the length-location study, plus the variant's change; each row's profile is in results.json). "
              "Random play and the planner fly the same missions; failed missions count the 600-step cap. "
              "Training-window success is the paper's own metric: the last window of training episodes, with exploration."
              + (f" Scenario changes for every variant: `{' '.join(doc['scenario_changes'])}`."

@@ -22,6 +22,9 @@ def add_study_arguments(p, default_seeds: str = "3") -> None:
     p.add_argument("--address", default=None, metavar="HOST:PORT",
                    help="run on an existing Ray cluster (started by `ray start --head`), or 'auto' for the one on "
                         "this machine")
+    p.add_argument("--reuse", action="append", default=[], metavar="DIR",
+                   help="another study directory whose finished runs are copied instead of trained again when "
+                        "scenario, hyperparameters, seed and budget are the same (repeatable)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--out", required=True, metavar="DIR", help="directory for the runs, the results table and the plots")
 
@@ -42,10 +45,13 @@ def run_and_report(study, args, seeds: int, budget: float | None, steps: int | N
     from trainer.distributed import make_runner
     from trainer.studies import results_markdown, run_study
 
+    from trainer.run_reuse import check_reuse_dirs
+
+    reuse = check_reuse_dirs(args.reuse)
     runner = make_runner(args.workers, args.address, progress=not args.no_progress)
     doc = run_study(study, args.out, seeds, budget, missions, progress=not args.no_progress,
                     scenario_changes=scenario_changes, steps=steps,
-                    runner=runner)
+                    runner=runner, reuse=reuse)
     print(results_markdown(doc))
     print(f"wrote {args.out}/results.md, results.json and plots")
     return 0

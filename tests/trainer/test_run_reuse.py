@@ -1,0 +1,78 @@
+"""The same training is trained once: within a study (two presets that are one scenario) and
+across study directories (`--reuse DIR`), with the copy's result equal to the original's."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from mission import presets
+from modn.cli import main
+from trainer.studies import Study, Variant, run_study
+
+TINY = ["--grid", "num_envs=4", "--grid", "batch_size=16", "--grid", "psi=2", "--grid", "buffer_size=2000",
+        "--grid", "eps_decay=0.001", "--grid", "window=10"]
+
+
+def sweep(out: Path, lrs: str, steps: str = "600", *extra: str) -> int:
+    return main(["sweep", "--scenario", "tiny", "--grid", f"lr={lrs}", *TINY, "--seeds", "1", "--missions", "6",
+                 "--steps", steps, "--no-progress", "--out", str(out), *extra])
+
+
+def eval_of(out: Path, lr: str) -> dict:
+    (run,) = [p.parent for p in out.glob(f"runs/lr_{lr}_*/seed0/eval.json")]
+    doc = json.loads((run / "eval.json").read_text())
+    doc.pop("wall_time_s", None)
+    return doc
+
+
+def attempts_of(out: Path, lr: str) -> list[dict]:
+    (run,) = [p.parent for p in out.glob(f"runs/lr_{lr}_*/seed0/attempts.jsonl")]
+    return [json.loads(line) for line in (run / "attempts.jsonl").read_text().splitlines()]
+
+
+def test_two_names_of_one_scenario_train_once(tmp_path):
+    tiny = presets.get("tiny")
+    study = Study("twins", "two names, one scenario",
+                  (Variant("a", tiny.replace(name="tiny-a")), Variant("b", tiny.replace(name="tiny-b"))))
+    lines = []
+    doc = run_study(study, tmp_path, seeds=1, budget_s=None, eval_missions=5, progress=False, log=lines.append,
+                    steps=300)
+    trained = [line for line in lines if " 1/" in line]
+    assert len(trained) == 1 and not any(" 2/" in line for line in lines)
+    assert any("the same training as a seed 0, copied" in line for line in lines)
+    a, b = (json.loads((tmp_path / "runs" / v / "seed0" / "eval.json").read_text()) for v in "ab")
+    assert a == b and len(doc["rows"]) == 2
+    copied = (tmp_path / "runs" / "b" / "seed0" / "attempts.jsonl").read_text().splitlines()
+    assert json.loads(copied[-1])["event"] == "copied"
+
+
+def test_reuse_copies_equal_runs_of_another_study_and_trains_the_rest(tmp_path, capsys):
+    first, second = tmp_path / "first", tmp_path / "second"
+    assert sweep(first, "0.001") == 0
+    capsys.readouterr()
+    assert sweep(second, "0.001,0.003", "600", "--reuse", str(first)) == 0
+    out = capsys.readouterr().out
+    assert out.count("copied") == 1 and " 1/1 " in out  # one copied, one trained
+    assert eval_of(second, "0.001") == eval_of(first, "0.001")
+    assert attempts_of(second, "0.001")[-1]["event"] == "copied"
+    assert not any(a["event"] == "copied" for a in attempts_of(second, "0.003"))
+
+
+def test_reuse_needs_the_same_budget(tmp_path, capsys):
+    first, second = tmp_path / "first", tmp_path / "second"
+    assert sweep(first, "0.001") == 0
+    capsys.readouterr()
+    assert sweep(second, "0.001", "700", "--reuse", str(first)) == 0
+    out = capsys.readouterr().out
+    assert "copied" not in out and " 1/1 " in out
+
+
+def test_reuse_of_a_folder_that_is_no_study_is_a_one_line_error(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        sweep(tmp_path / "out", "0.001", "600", "--reuse", str(tmp_path / "nothing"))
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("modn sweep: error: --reuse") and "not a study directory" in err and "\n" not in err
+    assert not (tmp_path / "out").exists()  # refused before anything was written
