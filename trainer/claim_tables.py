@@ -29,8 +29,8 @@ CLAIMS: dict[str, list[tuple[str, str, float | None, str]]] = {
     "reward": [
         (r"^N=\d+ individual$", "close to 100 %", 0.95, "at least"),
         (r"^N=\d+ shared$", "drops drastically as N grows, steps near the cap", None, "worse than individual"),
-        (r"^K=\d+ individual$", "like shared, fewer steps", None, "trend"),
-        (r"^K=\d+ shared$", "like individual, more steps", None, "trend"),
+        (r"^K=\d+ individual$", "success like shared, fewer steps", None, "trend"),
+        (r"^K=\d+ shared$", "success like individual, more steps (most at K = 6, 8)", None, "worse than individual"),
     ],
     "parameter": [
         (r"^psi=(1|10)$", "stands out with the other of psi = 1, 10; 10 chosen (most stable)", None, "trend"),

@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import csv
 import math
-import os
 from pathlib import Path
 
 import numpy as np
 
 from mission.errors import InputError
+
+from .durable import atomic_write
 
 COLUMNS = ("episodes", "env_steps", "updates", "success_rate", "mean_steps", "mean_energy_left", "loss",
            "exploration", "wall_time_s", "greedy_success_rate", "greedy_mean_steps")
@@ -72,12 +73,12 @@ class MetricsFile:
         self.rows = 0
         if keep_rows is not None and path.exists():
             kept = read_metrics(path)[:keep_rows]
-            tmp = path.with_name(f".{path.name}.tmp")
-            with open(tmp, "w", newline="") as f:
-                w = csv.DictWriter(f, COLUMNS)
-                w.writeheader()
-                w.writerows(kept)
-            os.replace(tmp, path)
+            def write(tmp: Path) -> None:
+                with open(tmp, "w", newline="") as f:
+                    w = csv.DictWriter(f, COLUMNS)
+                    w.writeheader()
+                    w.writerows(kept)
+            atomic_write(path, write)  # a resumed run cuts the rows after its checkpoint, durably
             self.rows = len(kept)
         else:
             with open(path, "w", newline="") as f:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from mission.errors import InputError
 
+from .durable import atomic_write
 from .metrics import read_metrics
 
 
@@ -75,8 +76,8 @@ def plot_runs(run_dirs: list[str], out: str | os.PathLike, title: str | None = N
     if out.suffix.lower() != ".png":
         raise InputError(f"--out must be a .png file, got {out}")
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.stem}.tmp.png")
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    os.replace(tmp, out)
+    try:
+        atomic_write(out, lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
+    finally:
+        plt.close(fig)
     return out

@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import shutil
 import time
 from pathlib import Path
 
 from mission.errors import InputError
+
+from .durable import durable_replace
 
 
 def training_key(scenario: dict, hyper: dict, budget: dict) -> str:
@@ -63,4 +64,4 @@ def copy_run(source: Path, run_dir: Path) -> None:
     shutil.copytree(source, tmp)
     with open(tmp / "attempts.jsonl", "a") as f:  # the provenance of the copy
         f.write(json.dumps({"event": "copied", "from": str(Path(source).resolve()), "time": time.time()}) + "\n")
-    os.replace(tmp, run_dir)
+    durable_replace(tmp, run_dir)

@@ -261,11 +261,18 @@ def results_markdown(doc: dict) -> str:
         lines.append(
             f"| {r['variant']} | {r['reward_mode']} | {100 * r['success']['mean']:.1f} ± {100 * r['success']['std']:.1f} % | "
             f"{r['steps']['mean']:.1f} ± {r['steps']['std']:.1f} | "
-            f"{100 * r['train_window_success']['mean']:.1f} ± {100 * r['train_window_success']['std']:.1f} % | "
+            f"{_window_text(r['train_window_success'])} | "
             f"{100 * r['random']['success_rate']:.1f} % | "
             f"{r['random']['mean_steps']:.1f} | {100 * r['planner']['success_rate']:.1f} % | {r['planner']['mean_steps']:.1f} | "
             f"{_optimum_text(r)} | {r['claim']} |")
     return "\n".join(lines) + "\n"
+
+
+def _window_text(ms: dict) -> str:
+    """The training-window success, or '-' for a run too short to end a window of episodes."""
+    if ms["mean"] != ms["mean"]:
+        return "-"
+    return f"{100 * ms['mean']:.1f} ± {100 * ms['std']:.1f} %"
 
 
 def _optimum_text(row: dict) -> str:

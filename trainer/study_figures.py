@@ -4,7 +4,8 @@
   random play and the planner on the same missions beside each bar — the paper's bar figures;
 * ``NAME-steps-vs-K.png``: mean steps against fleet size K (the density study);
 * ``NAME-vs-N.png``: individual against shared reward, success and steps against grid size N
-  (the reward study, or the grid study alone).
+  (the reward study, or the grid study alone); ``NAME-vs-K.png`` the same against K on 5x5 (the
+  reward study's density half).
 """
 from __future__ import annotations
 
@@ -123,6 +124,8 @@ def render(results: list[str | os.PathLike], out: str | os.PathLike) -> list[Pat
         made.append(variants_figure(doc, out, prefix))
         if doc["study"] == "density":
             made.append(against_figure(doc, out, "K", f"{prefix}-steps-vs-K.png", "fleet size K (drones)"))
+        if doc["study"] == "reward":
+            made.append(against_figure(doc, out, "K", f"{prefix}-vs-K.png", "tasks = drones K on 5x5"))
         if doc["study"] in ("reward", "grid"):
             made.append(against_figure(doc, out, "N", f"{prefix}-vs-N.png", "grid size N"))
     return [m for m in made if m is not None]

@@ -24,13 +24,14 @@ def results(tmp_path, study: str, rows: list[dict]):
 
 def test_every_figure_the_results_support(tmp_path, capsys):
     density = results(tmp_path, "density", [row("K=2", "individual", 1.0, 9.0), row("K=4", "individual", 0.9, 20.0)])
-    reward = results(tmp_path, "reward", [row(f"N={n} {m}", m, 1.0 if m == "individual" else 0.5, 10.0 * n)
-                                          for n in (5, 6) for m in ("individual", "shared")])
+    reward = results(tmp_path, "reward", [row(f"{x}={n} {m}", m, 1.0 if m == "individual" else 0.5, 10.0 * n)
+                                          for x in "KN" for n in (5, 6) for m in ("individual", "shared")])
     assert main(["figures", str(density), str(reward.parent), "--out", str(tmp_path / "fig")]) == 0
     names = sorted(p.name for p in (tmp_path / "fig").iterdir())
-    assert names == ["density-steps-vs-K.png", "density-variants.png", "reward-variants.png", "reward-vs-N.png"]
+    assert names == ["density-steps-vs-K.png", "density-variants.png", "reward-variants.png", "reward-vs-K.png",
+                     "reward-vs-N.png"]
     assert all((tmp_path / "fig" / n).stat().st_size > 10_000 for n in names)
-    assert capsys.readouterr().out.count("wrote ") == 4
+    assert capsys.readouterr().out.count("wrote ") == 5
 
 
 def test_a_file_that_is_not_results_is_refused_before_drawing(tmp_path, capsys):
