@@ -48,12 +48,17 @@ def test_two_names_of_one_scenario_train_once(tmp_path):
     assert json.loads(copied[-1])["event"] == "copied"
 
 
-def test_reuse_copies_equal_runs_of_another_study_and_trains_the_rest(tmp_path, capsys):
+def second_study(tmp_path, capsys, lrs: str, steps: str) -> tuple[Path, Path, str]:
+    """A study of lr 0.001 at 600 transitions, then another with --reuse of it; its output."""
     first, second = tmp_path / "first", tmp_path / "second"
     assert sweep(first, "0.001") == 0
     capsys.readouterr()
-    assert sweep(second, "0.001,0.003", "600", "--reuse", str(first)) == 0
-    out = capsys.readouterr().out
+    assert sweep(second, lrs, steps, "--reuse", str(first)) == 0
+    return first, second, capsys.readouterr().out
+
+
+def test_reuse_copies_equal_runs_of_another_study_and_trains_the_rest(tmp_path, capsys):
+    first, second, out = second_study(tmp_path, capsys, "0.001,0.003", "600")
     assert out.count("copied") == 1 and " 1/1 " in out  # one copied, one trained
     assert eval_of(second, "0.001") == eval_of(first, "0.001")
     assert attempts_of(second, "0.001")[-1]["event"] == "copied"
@@ -61,11 +66,7 @@ def test_reuse_copies_equal_runs_of_another_study_and_trains_the_rest(tmp_path, 
 
 
 def test_reuse_needs_the_same_budget(tmp_path, capsys):
-    first, second = tmp_path / "first", tmp_path / "second"
-    assert sweep(first, "0.001") == 0
-    capsys.readouterr()
-    assert sweep(second, "0.001", "700", "--reuse", str(first)) == 0
-    out = capsys.readouterr().out
+    _, _, out = second_study(tmp_path, capsys, "0.001", "700")
     assert "copied" not in out and " 1/1 " in out
 
 
