@@ -1,6 +1,6 @@
 """Render the reproduction's figures from studies' results.json files (docs/reproduction.md):
 success and steps per variant, steps against fleet size K (density), individual against shared
-reward against grid size N (reward, grid); with --tables, the claim tables. Reads results.json only, so it runs on the
+reward against grid size N (reward, grid) and against K (reward); with --tables, the claim tables. Reads results.json only, so it runs on the
 summaries committed in docs/reproduction/ without the training runs."""
 from __future__ import annotations
 
