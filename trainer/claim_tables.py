@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import re
 
+from .studies import solved_text
+
 #: study -> [(variant pattern, paper's number, success threshold or None, kind)]
 #: kind: "at least" (modn's greedy success >= threshold), "below" (the paper's exception:
 #: it reports less than threshold), "worse than individual" (shared vs individual at one N)
@@ -75,7 +77,8 @@ def claim_table(doc: dict) -> str:
     rows = {r["variant"]: r for r in doc["rows"]}
     claims = CLAIMS.get(doc["study"], [])
     lines = ["| variant | paper's number | random play | planner | modn greedy success | modn greedy steps | "
-             "modn training-window success | verdict |", "|---|---|---:|---:|---:|---:|---:|---|"]
+             "modn solved after (transitions) | modn training-window success | verdict |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---|"]
     for r in doc["rows"]:
         claim = next(((num, thr, kind) for pat, num, thr, kind in claims if re.search(pat, r["variant"])),
                      (r.get("claim") or "-", None, "trend"))
@@ -85,6 +88,6 @@ def claim_table(doc: dict) -> str:
         lines.append(
             f"| {r['variant']} | {num} | {_pct(r['random']['success_rate'])}, {r['random']['mean_steps']:.0f} steps | "
             f"{_pct(r['planner']['success_rate'])}, {r['planner']['mean_steps']:.1f} steps | "
-            f"{_spread(r['success'], 100, '.0f', ' %')} | {_spread(r['steps'], 1, '.1f')} | {window} | "
+            f"{_spread(r['success'], 100, '.0f', ' %')} | {_spread(r['steps'], 1, '.1f')} | {solved_text(r)} | {window} | "
             f"{_verdict(kind, thr, r, rows)} |")
     return "\n".join(lines) + "\n"

@@ -177,7 +177,7 @@ def run_study(study: Study, out: str | os.PathLike, seeds: int, budget_s: float 
     for v in study.variants:
         dirs = [Path(s.run_dir) for s in specs if s.variant == v.name]
         evals = [json.loads((d / "eval.json").read_text()) for d in dirs]
-        rows.append(_row(v, evals, [_last_window_success(d) for d in dirs]))
+        rows.append(_row(v, evals, [_last_window_success(d) for d in dirs], [_first_solved(d) for d in dirs]))
     doc = {"study": study.name, "title": study.title, "seeds": seeds, "budget_s_per_run": budget_s,
            "env_steps_per_run": steps, "scenario_changes": list(scenario_changes),
            "eval_missions": eval_missions, "profiles": {k: PROFILES[k].to_dict() for k in ("fast", "wide")}, "rows": rows}
@@ -227,13 +227,29 @@ def _last_window_success(run_dir: Path) -> float:
     return float(rows[-1]["success_rate"]) if rows else float("nan")
 
 
-def _row(v: Variant, evals: list[dict], windows: list[float]) -> dict:
+#: a run counts as solved at its first greedy validation with at least this success
+SOLVED_SUCCESS = 0.95
+
+
+def _first_solved(run_dir: Path) -> int | None:
+    """Collected transitions at the first greedy validation with >= SOLVED_SUCCESS, or None:
+    how fast a setting learns, which a saturated final success cannot show."""
+    from .metrics import read_metrics
+
+    for r in read_metrics(run_dir / "metrics.csv"):
+        if r.get("greedy_success_rate", "") != "" and float(r["greedy_success_rate"]) >= SOLVED_SUCCESS:
+            return int(float(r["env_steps"]))
+    return None
+
+
+def _row(v: Variant, evals: list[dict], windows: list[float], solved_at: list[int | None]) -> dict:
     b = evals[0]["baselines"]
     return {"variant": v.name, "scenario": v.scenario.name, "reward_mode": v.scenario.reward_mode,
             "hyper_changes": v.hyper_changes, "claim": v.claim, "profile": _profile(v),
             "success": _mean_std([e["success_rate"] for e in evals]),
             "steps": _mean_std([e["mean_steps"] for e in evals]),
             "train_window_success": _mean_std(windows),
+            "solved_at": solved_at,  # per seed: transitions to the first >= 95 % greedy validation, or None
             "energy_used": _mean_std([e["mean_energy_used"] for e in evals]),
             "train_wall_s": _mean_std([e["wall_time_s"] for e in evals]),
             "random": {k: b["random"][k] for k in ("success_rate", "mean_steps")},
@@ -255,17 +271,34 @@ def results_markdown(doc: dict) -> str:
              "Optimum steps: the proven optimum of the same missions, or (marked >=) a proven lower bound where the "
              "exact search is out of reach (docs/optimum.md).",
              "",
-             "| variant | reward | learned success | learned steps | training-window success | random success | random steps | planner success | planner steps | optimum steps | paper's claim |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+             f"Solved after: collected transitions at a run's first greedy validation (100 missions) with >= "
+             f"{100 * SOLVED_SUCCESS:.0f} % success, mean over the seeds that got there.",
+             "",
+             "| variant | reward | learned success | learned steps | solved after | training-window success | random success | random steps | planner success | planner steps | optimum steps | paper's claim |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
     for r in doc["rows"]:
         lines.append(
             f"| {r['variant']} | {r['reward_mode']} | {100 * r['success']['mean']:.1f} ± {100 * r['success']['std']:.1f} % | "
-            f"{r['steps']['mean']:.1f} ± {r['steps']['std']:.1f} | "
+            f"{r['steps']['mean']:.1f} ± {r['steps']['std']:.1f} | {solved_text(r)} | "
             f"{_window_text(r['train_window_success'])} | "
             f"{100 * r['random']['success_rate']:.1f} % | "
             f"{r['random']['mean_steps']:.1f} | {100 * r['planner']['success_rate']:.1f} % | {r['planner']['mean_steps']:.1f} | "
             f"{_optimum_text(r)} | {r['claim']} |")
     return "\n".join(lines) + "\n"
+
+
+def solved_text(row: dict) -> str:
+    """'20000 ± 5000', '25000 (2 of 3 seeds; 1 never)', 'never', or '-' (results from before the field)."""
+    values = row.get("solved_at")
+    if values is None:
+        return "-"
+    reached = [v for v in values if v is not None]
+    if not reached:
+        return "never"
+    ms = _mean_std(reached)
+    text = f"{ms['mean']:.0f}" + (f" ± {ms['std']:.0f}" if len(reached) > 1 else "")
+    never = len(values) - len(reached)
+    return text + (f" ({len(reached)} of {len(values)} seeds; {never} never)" if never else "")
 
 
 def _window_text(ms: dict) -> str:

@@ -57,3 +57,20 @@ def test_claim_tables_give_the_paper_number_beside_modn_and_a_verdict(tmp_path, 
     assert lines["| N=5 individual"].endswith("| met |") and "close to 100 %" in lines["| N=5 individual"]
     assert lines["| N=5 shared"].endswith("| shared below individual by 60 points |")
     assert lines["| N=6 individual"].endswith("| not met at this budget |") and "80 %, 300 steps" in lines["| N=6 individual"]
+
+
+def test_solved_after_is_the_first_greedy_validation_at_95_percent(tmp_path, capsys):
+    from trainer.metrics import COLUMNS
+    from trainer.studies import _first_solved
+
+    run = tmp_path / "run"
+    run.mkdir()
+    rows = [{"env_steps": 5000, "greedy_success_rate": 0.5}, {"env_steps": 7000},  # a window row: no validation
+            {"env_steps": 10000, "greedy_success_rate": 0.96}, {"env_steps": 15000, "greedy_success_rate": 1.0}]
+    lines = [",".join(COLUMNS)] + [",".join(str(r.get(c, "")) for c in COLUMNS) for r in rows]
+    (run / "metrics.csv").write_text("\n".join(lines) + "\n")
+    assert _first_solved(run) == 10000
+    reward = results(tmp_path, "density", [{**row("K=2", "individual", 1.0, 9.0), "solved_at": [20000, None, 30000],
+                                            "train_window_success": {"mean": 0.9, "std": 0.0, "values": [0.9]}}])
+    assert main(["figures", str(reward), "--out", str(tmp_path / "fig"), "--tables"]) == 0
+    assert "| 25000 ± 7071 (2 of 3 seeds; 1 never) |" in capsys.readouterr().out
