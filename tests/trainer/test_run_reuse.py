@@ -77,3 +77,18 @@ def test_reuse_of_a_folder_that_is_no_study_is_a_one_line_error(tmp_path, capsys
     err = capsys.readouterr().err.strip()
     assert err.startswith("modn sweep: error: --reuse") and "not a study directory" in err and "\n" not in err
     assert not (tmp_path / "out").exists()  # refused before anything was written
+
+
+def test_the_reward_study_trains_k10_and_n5_once():
+    from trainer.run import Budget
+    from trainer.run_reuse import spec_key
+    from trainer.studies import STUDIES, plan_runs
+
+    specs = plan_runs(STUDIES["reward"], Path("/nonexistent"), 3, Budget(env_steps=60000), 500)
+    by_key: dict[str, list[str]] = {}
+    for s in specs:
+        by_key.setdefault(spec_key(s), []).append(f"{s.variant} seed {s.seed}")
+    twins = sorted(v for v in by_key.values() if len(v) > 1)
+    assert len(specs) == 54 and len(by_key) == 48
+    assert twins[0] == ["K=10 individual seed 0", "N=5 individual seed 0"]
+    assert all(s.hyper.hidden == (64, 64) for s in specs)  # one profile (fast) across K and N
