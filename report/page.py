@@ -297,13 +297,16 @@ def _cell(v, rate: bool = False) -> str:
         return ("≥ " if v.get("kind") == "bound" else "") + ", ".join(bits)
     if isinstance(v, dict):
         return json.dumps(v, sort_keys=True) if v else "-"
+    if isinstance(v, list):  # one value per seed, e.g. transitions until solved (None: never)
+        return ", ".join("never" if x is None else num(x, ".3g") if isinstance(x, float) else str(x) for x in v) or "-"
     return num(v, ".3g") if isinstance(v, float) else str(v)
 
 
 #: the study table's columns first in this order, with these labels; any other key a row has
 #: (another step may add one) follows under its own name
 STUDY_COLUMNS = {"variant": "variant", "scenario": "scenario", "reward_mode": "reward",
-                 "success": "learned success", "steps": "learned steps", "train_window_success": "training-window success",
+                 "success": "learned success", "steps": "learned steps",
+                 "solved_at": "solved after (transitions, per seed)", "train_window_success": "training-window success",
                  "random": "random", "planner": "planner", "optimum": "optimum (≥: lower bound)",
                  "energy_used": "energy used / drone", "train_wall_s": "training s", "claim": "paper's claim"}
 RATE_COLUMNS = {"success", "train_window_success"}
@@ -313,7 +316,9 @@ def study_section(h: Holdings) -> str:
     out = ["<h2 id=study>Study</h2>"]
     for d, doc, pngs in h.studies:
         out.append(f"<h3>{e(doc.get('title', doc.get('study', '')))}{e(at(h, d))}</h3>")
-        out.append(f"<p>{e(doc.get('seeds', '?'))} seed(s) per variant, {e(num(doc.get('budget_s_per_run'), 'g'))} s of "
+        budget = " or ".join(([f"{doc['env_steps_per_run']} collected transitions"] if doc.get("env_steps_per_run") else [])
+                             + ([f"{num(doc['budget_s_per_run'], 'g')} s"] if doc.get("budget_s_per_run") else [])) or "?"
+        out.append(f"<p>{e(doc.get('seeds', '?'))} seed(s) per variant, {e(budget)} of "
                    f"training per run, {e(doc.get('eval_missions', '?'))} held-out missions; learned success and steps "
                    "are the greedy policy's, mean ± std over seeds; random and planner fly the same missions.</p>")
         rows = doc.get("rows") or []
