@@ -23,6 +23,7 @@ def run(args) -> int:
 
         for r in args.results:
             doc = load_results(r)
-            print(f"\n### {doc['title']}\n")
+            changes = " ".join(doc.get("scenario_changes") or [])  # e.g. the reach segment: two tables of one study
+            print(f"\n### {doc['title']}{f' ({changes})' if changes else ''}\n")
             print(claim_table(doc))
     return 0
