@@ -71,7 +71,7 @@ def _length_location() -> Study:
 
 #: the studies over fleet size (density, grid, reward) train every variant with `fast`: one profile
 #: over K and N keeps each sweep a sweep of K or N alone, and `wide`'s 128-wide networks cost 2.4x
-#: per transition at K = 10 and about 10x at K = 26 (docs/reproduction.md, "Budgets")
+#: per transition at K = 10 and about 10x at K = 26 (docs/trainer.md, "Profiles")
 FLEET_PROFILE = "fast"
 
 
