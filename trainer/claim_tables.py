@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import re
 
-from .studies import solved_text
+from .studies import solved_text, variant_text
 
 #: study -> [(variant pattern, paper's number, success threshold or None, kind)]
 #: kind: "at least" (modn's greedy success >= threshold), "below" (the paper's exception:
@@ -86,7 +86,7 @@ def claim_table(doc: dict) -> str:
         w = r["train_window_success"]
         window = "-" if w["mean"] != w["mean"] else _spread(w, 100, ".0f", " %")
         lines.append(
-            f"| {r['variant']} | {num} | {_pct(r['random']['success_rate'])}, {r['random']['mean_steps']:.0f} steps | "
+            f"| {variant_text(r, doc)} | {num} | {_pct(r['random']['success_rate'])}, {r['random']['mean_steps']:.0f} steps | "
             f"{_pct(r['planner']['success_rate'])}, {r['planner']['mean_steps']:.1f} steps | "
             f"{_spread(r['success'], 100, '.0f', ' %')} | {_spread(r['steps'], 1, '.1f')} | {solved_text(r)} | {window} | "
             f"{_verdict(kind, thr, r, rows)} |")

@@ -143,11 +143,12 @@ def plan_runs(study: Study, out: Path, seeds: int, budget: Budget, eval_missions
 
 def run_study(study: Study, out: str | os.PathLike, seeds: int, budget_s: float | None, eval_missions: int,
               progress: bool = True, log=print, scenario_changes: tuple[str, ...] | list[str] = (),
-              steps: int | None = None, runner=None, reuse: list[Path] | tuple = ()) -> dict:
+              steps: int | None = None, runner=None, reuse: list[Path] | tuple = (), finished_only: bool = False) -> dict:
     """Train what is not trained yet (on ``runner``: this process by default, or Ray workers,
     trainer/distributed.py), then gather every run into results.json, results.md and plots.
     A training equal to a finished one (here or in a ``reuse`` study directory) is copied, and
-    equal trainings within the study train once (trainer/run_reuse.py)."""
+    equal trainings within the study train once (trainer/run_reuse.py). With ``finished_only``
+    nothing trains: the finished runs are gathered, each row with the seeds it holds."""
     from .distributed import SerialRunner
     from .run_reuse import copy_run, finished_runs, spec_key
 
@@ -163,6 +164,13 @@ def run_study(study: Study, out: str | os.PathLike, seeds: int, budget_s: float 
         if spec not in todo:
             log(f"[{study.name}] {spec.label}: done before, reusing {spec.run_dir}")
     todo, later = _same_trainings(study, todo, finished_runs([out, *reuse]), copy_run, spec_key, log)
+    if finished_only:
+        for spec in todo + [copy for _, copy in later]:
+            log(f"[{study.name}] {spec.label}: not finished, left out (--finished-only)")
+        todo, later = [], []
+        specs = [s for s in specs if (Path(s.run_dir) / "eval.json").is_file()]
+        if not specs:
+            raise InputError(f"{out}: no finished run of this study to gather")
     runner = runner or SerialRunner(progress)
     for n, (spec, result) in enumerate(runner.run(todo), 1):
         ev = result["eval"]
@@ -176,6 +184,8 @@ def run_study(study: Study, out: str | os.PathLike, seeds: int, budget_s: float 
     rows = []
     for v in study.variants:
         dirs = [Path(s.run_dir) for s in specs if s.variant == v.name]
+        if not dirs:  # --finished-only: a variant with no finished seed has no row
+            continue
         evals = [json.loads((d / "eval.json").read_text()) for d in dirs]
         rows.append(_row(v, evals, [_last_window_success(d) for d in dirs], [_first_solved(d) for d in dirs]))
     doc = {"study": study.name, "title": study.title, "seeds": seeds, "budget_s_per_run": budget_s,
@@ -248,6 +258,7 @@ def _row(v: Variant, evals: list[dict], windows: list[float], solved_at: list[in
             "hyper_changes": v.hyper_changes, "claim": v.claim, "profile": _profile(v),
             "success": _mean_std([e["success_rate"] for e in evals]),
             "steps": _mean_std([e["mean_steps"] for e in evals]),
+            "seeds": len(evals),
             "train_window_success": _mean_std(windows),
             "solved_at": solved_at,  # per seed: transitions to the first >= 95 % greedy validation, or None
             "energy_used": _mean_std([e["mean_energy_used"] for e in evals]),
@@ -278,13 +289,19 @@ def results_markdown(doc: dict) -> str:
              "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
     for r in doc["rows"]:
         lines.append(
-            f"| {r['variant']} | {r['reward_mode']} | {100 * r['success']['mean']:.1f} ± {100 * r['success']['std']:.1f} % | "
+            f"| {variant_text(r, doc)} | {r['reward_mode']} | {100 * r['success']['mean']:.1f} ± {100 * r['success']['std']:.1f} % | "
             f"{r['steps']['mean']:.1f} ± {r['steps']['std']:.1f} | {solved_text(r)} | "
             f"{_window_text(r['train_window_success'])} | "
             f"{100 * r['random']['success_rate']:.1f} % | "
             f"{r['random']['mean_steps']:.1f} | {100 * r['planner']['success_rate']:.1f} % | {r['planner']['mean_steps']:.1f} | "
             f"{_optimum_text(r)} | {r['claim']} |")
     return "\n".join(lines) + "\n"
+
+
+def variant_text(row: dict, doc: dict) -> str:
+    """The variant's name, and '(1 of 3 seeds)' when a study gathered with --finished-only holds fewer."""
+    held = row.get("seeds", doc["seeds"])
+    return row["variant"] + (f" ({held} of {doc['seeds']} seeds)" if held < doc["seeds"] else "")
 
 
 def solved_text(row: dict) -> str:

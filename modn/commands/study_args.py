@@ -25,6 +25,9 @@ def add_study_arguments(p, default_seeds: str = "3") -> None:
     p.add_argument("--reuse", action="append", default=[], metavar="DIR",
                    help="another study directory whose finished runs are copied instead of trained again when "
                         "scenario, hyperparameters, seed and budget are the same (repeatable)")
+    p.add_argument("--finished-only", action="store_true",
+                   help="train nothing: gather the runs that finished into the tables and plots (a study cut short; "
+                        "each row says how many of its seeds it holds)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--out", required=True, metavar="DIR", help="directory for the runs, the results table and the plots")
 
@@ -51,7 +54,7 @@ def run_and_report(study, args, seeds: int, budget: float | None, steps: int | N
     runner = make_runner(args.workers, args.address, progress=not args.no_progress)
     doc = run_study(study, args.out, seeds, budget, missions, progress=not args.no_progress,
                     scenario_changes=scenario_changes, steps=steps,
-                    runner=runner, reuse=reuse)
+                    runner=runner, reuse=reuse, finished_only=args.finished_only)
     print(results_markdown(doc))
     print(f"wrote {args.out}/results.md, results.json and plots")
     return 0
