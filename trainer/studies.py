@@ -162,7 +162,10 @@ def run_study(study: Study, out: str | os.PathLike, seeds: int, budget_s: float 
     todo = [s for s in specs if not (Path(s.run_dir) / "eval.json").is_file()]
     for spec in specs:
         if spec not in todo:
-            log(f"[{study.name}] {spec.label}: done before, reusing {spec.run_dir}")
+            trained = _run_budget(Path(spec.run_dir))
+            other = f" (trained with {trained}, not this study's budget)" \
+                if trained is not None and trained != dataclasses.asdict(budget) else ""
+            log(f"[{study.name}] {spec.label}: done before, reusing {spec.run_dir}{other}")
     todo, later = _same_trainings(study, todo, finished_runs([out, *reuse]), copy_run, spec_key, log)
     if finished_only:
         for spec in todo + [copy for _, copy in later]:
@@ -187,7 +190,8 @@ def run_study(study: Study, out: str | os.PathLike, seeds: int, budget_s: float 
         if not dirs:  # --finished-only: a variant with no finished seed has no row
             continue
         evals = [json.loads((d / "eval.json").read_text()) for d in dirs]
-        rows.append(_row(v, evals, [_last_window_success(d) for d in dirs], [_first_solved(d) for d in dirs]))
+        rows.append(_row(v, evals, [_last_window_success(d) for d in dirs], [_first_solved(d) for d in dirs],
+                         [_run_budget(d) for d in dirs]))
     doc = {"study": study.name, "title": study.title, "seeds": seeds, "budget_s_per_run": budget_s,
            "env_steps_per_run": steps, "scenario_changes": list(scenario_changes),
            "eval_missions": eval_missions, "profiles": {k: PROFILES[k].to_dict() for k in ("fast", "wide")}, "rows": rows}
@@ -252,13 +256,23 @@ def _first_solved(run_dir: Path) -> int | None:
     return None
 
 
-def _row(v: Variant, evals: list[dict], windows: list[float], solved_at: list[int | None]) -> dict:
+def _run_budget(run_dir: Path) -> dict | None:
+    """The budget a run was trained with, from its config.json (None for runs from before it was recorded)."""
+    try:
+        return json.loads((run_dir / "config.json").read_text()).get("budget")
+    except (OSError, ValueError):
+        return None
+
+
+def _row(v: Variant, evals: list[dict], windows: list[float], solved_at: list[int | None],
+         budgets: list[dict | None] | None = None) -> dict:
     b = evals[0]["baselines"]
     return {"variant": v.name, "scenario": v.scenario.name, "reward_mode": v.scenario.reward_mode,
             "hyper_changes": v.hyper_changes, "claim": v.claim, "profile": _profile(v),
             "success": _mean_std([e["success_rate"] for e in evals]),
             "steps": _mean_std([e["mean_steps"] for e in evals]),
             "seeds": len(evals),
+            "budgets": budgets or [None] * len(evals),  # per seed, as trained (a run kept from an earlier budget shows)
             "train_window_success": _mean_std(windows),
             "solved_at": solved_at,  # per seed: transitions to the first >= 95 % greedy validation, or None
             "energy_used": _mean_std([e["mean_energy_used"] for e in evals]),
@@ -299,9 +313,16 @@ def results_markdown(doc: dict) -> str:
 
 
 def variant_text(row: dict, doc: dict) -> str:
-    """The variant's name, and '(1 of 3 seeds)' when a study gathered with --finished-only holds fewer."""
+    """The variant's name, '(1 of 3 seeds)' when a study gathered with --finished-only holds fewer,
+    and the budget its runs were trained with where it is not the study's (e.g. '30000 transitions')."""
     held = row.get("seeds", doc["seeds"])
-    return row["variant"] + (f" ({held} of {doc['seeds']} seeds)" if held < doc["seeds"] else "")
+    notes = [f"{held} of {doc['seeds']} seeds"] if held < doc["seeds"] else []
+    study_budget = {"env_steps": doc.get("env_steps_per_run"), "time_s": doc.get("budget_s_per_run")}
+    own = {budget_text({"env_steps_per_run": b.get("env_steps"), "budget_s_per_run": b.get("time_s")})
+           for b in row.get("budgets") or [] if b and
+           (b.get("env_steps"), b.get("time_s")) != (study_budget["env_steps"], study_budget["time_s"])}
+    notes += sorted(own)
+    return row["variant"] + (f" ({'; '.join(notes)})" if notes else "")
 
 
 def solved_text(row: dict) -> str:

@@ -98,13 +98,14 @@ def test_finished_only_gathers_what_finished_and_trains_nothing(tmp_path, capsys
     out = tmp_path / "study"
     assert sweep(out, "0.001") == 0
     capsys.readouterr()
-    assert sweep(out, "0.001,0.003", "600", "--seeds", "2", "--finished-only") == 0
+    assert sweep(out, "0.001,0.003", "800", "--seeds", "2", "--finished-only") == 0
     text = capsys.readouterr().out
+    assert "not this study's budget" in text  # the kept run was trained for 600 transitions, not 800
     assert "] 1/" not in text  # no training line
     assert text.count("not finished, left out") == 3  # lr 0.001 seed 1, lr 0.003 seeds 0 and 1
     doc = json.loads((out / "results.json").read_text())
     assert [r["seeds"] for r in doc["rows"]] == [1] and doc["seeds"] == 2
-    assert "(1 of 2 seeds)" in (out / "results.md").read_text()
+    assert "(1 of 2 seeds; 600 collected transitions)" in (out / "results.md").read_text()
     assert not list(out.glob("runs/lr_0.003_*"))
     with pytest.raises(SystemExit) as exit_:
         sweep(tmp_path / "empty", "0.001", "600", "--finished-only")
