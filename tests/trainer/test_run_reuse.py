@@ -47,6 +47,23 @@ def test_two_names_of_one_scenario_train_once(tmp_path):
     copied = (tmp_path / "runs" / "b" / "seed0" / "attempts.jsonl").read_text().splitlines()
     assert json.loads(copied[-1])["event"] == "copied"
 
+    # the copy holds the scenario under the other preset's name; running the study again keeps it
+    # (a name does not decide a training) and trains nothing
+    lines.clear()
+    again = run_study(study, tmp_path, seeds=1, budget_s=None, eval_missions=5, progress=False, log=lines.append,
+                      steps=300)
+    assert not any(" 1/" in line for line in lines)
+    assert [(r["success"], r["steps"]) for r in again["rows"]] == [(r["success"], r["steps"]) for r in doc["rows"]]
+
+
+def test_a_run_of_another_scenario_is_refused_before_training(tmp_path):
+    tiny = presets.get("tiny")
+    run_study(Study("one", "one", (Variant("a", tiny),)), tmp_path, seeds=1, budget_s=None, eval_missions=5,
+              progress=False, log=lambda *_: None, steps=300)
+    other = Study("one", "one", (Variant("a", tiny.replace(battery=tiny.battery * 2)),))
+    with pytest.raises(Exception, match="holds a run of another scenario .differs in battery"):
+        run_study(other, tmp_path, seeds=1, budget_s=None, eval_missions=5, progress=False, steps=300)
+
 
 def second_study(tmp_path, capsys, lrs: str, steps: str) -> tuple[Path, Path, str]:
     """A study of lr 0.001 at 600 transitions, then another with --reuse of it; its output."""
