@@ -20,10 +20,14 @@ from mission.errors import InputError
 from .durable import durable_replace
 
 
+def training_scenario(scenario: dict) -> dict:
+    """The scenario fields that decide a training: all but the preset's name."""
+    return {k: v for k, v in scenario.items() if k != "name"}
+
+
 def training_key(scenario: dict, hyper: dict, budget: dict) -> str:
-    """What decides a run's result, as one comparable string; a preset's name does not."""
-    return json.dumps({"scenario": {k: v for k, v in scenario.items() if k != "name"}, "hyper": hyper,
-                       "budget": budget}, sort_keys=True)
+    """What decides a run's result, as one comparable string."""
+    return json.dumps({"scenario": training_scenario(scenario), "hyper": hyper, "budget": budget}, sort_keys=True)
 
 
 def spec_key(spec) -> str:

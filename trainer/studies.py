@@ -24,6 +24,7 @@ from mission.errors import InputError
 from .hyper import PROFILES
 from .durable import atomic_write_text
 from .run import Budget, write_json
+from .run_reuse import training_scenario
 from .study_task import RunSpec
 
 
@@ -115,10 +116,9 @@ def _check_reusable(run_dir: Path, scenario: Scenario) -> None:
         trained = Scenario.from_dict(json.loads((run_dir / "config.json").read_text())["scenario"])
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise InputError(f"{run_dir}: cannot read the scenario of the earlier run ({exc}); move it away or use another --out")
-    before = trained.to_dict()
-    # a preset's name does not decide the training: a run copied from the same scenario under
-    # another name (trainer/run_reuse.py) is this study's run
-    diff = sorted(k for k, v in scenario.to_dict().items() if k != "name" and before.get(k) != v)
+    # a run copied from the same scenario under another preset's name is this study's run
+    before = training_scenario(trained.to_dict())
+    diff = sorted(k for k, v in training_scenario(scenario.to_dict()).items() if before.get(k) != v)
     if diff:
         raise InputError(f"{run_dir} holds a run of another scenario (differs in {', '.join(diff)}); "
                          "use another --out or move it away")
