@@ -1,6 +1,7 @@
 """Figures of a reproduced study, drawn from its results.json alone (docs/reproduction.md):
 
-* ``NAME-variants.png`` (NAME: the directory holding results.json): learned greedy success and steps per variant (mean ± std over seeds),
+* ``NAME-variants.png`` (NAME: the directory holding results.json): learned greedy success and steps per variant (mean ± std over seeds,
+  the bars cut where the quantity ends: success at 0 and 100 %, steps at 1),
   random play and the planner on the same missions beside each bar — the paper's bar figures;
 * ``NAME-steps-vs-K.png``: mean steps against fleet size K (the density study);
 * ``NAME-vs-N.png``: individual against shared reward, success and steps against grid size N
@@ -37,6 +38,23 @@ def load_results(path: str | os.PathLike) -> dict:
     return doc
 
 
+# What each plotted quantity can take: an error bar of mean ± std is cut at these ends, since
+# with 3 seeds a spread of 99, 40 and 100 % would otherwise draw success above 100 %, and steps
+# on a log axis below one step (every mission takes at least one).
+_RANGE = {"success": (0.0, 100.0), "steps": (1.0, float("inf"))}
+
+
+def spread_bars(values: list[dict], key: str, scale: float) -> tuple[list[float], list[list[float]]]:
+    """Means and the (below, above) error-bar lengths of ``values`` (each a {"mean", "std"}),
+    mean ± std cut to the range ``key`` can take."""
+    low, high = _RANGE[key]
+    means = [scale * v["mean"] for v in values]
+    stds = [scale * v["std"] for v in values]
+    below = [m - max(low, m - s) for m, s in zip(means, stds)]
+    above = [min(high, m + s) - m for m, s in zip(means, stds)]
+    return means, [below, above]
+
+
 def _budget(doc: dict) -> str:
     from .studies import budget_text
 
@@ -50,8 +68,8 @@ def variants_figure(doc: dict, out: Path, prefix: str) -> Path:
     fig, axes = plt.subplots(2, 1, figsize=(max(6.0, 0.7 * len(rows) + 2), 6.5), sharex=True)
     for ax, key, base_key, scale, label in ((axes[0], "success", "success_rate", 100, "greedy success (%)"),
                                             (axes[1], "steps", "mean_steps", 1, "mean steps (failed = cap)")):
-        ax.bar(x, [scale * r[key]["mean"] for r in rows], yerr=[scale * r[key]["std"] for r in rows],
-               color="tab:blue", alpha=0.8, capsize=3, label="modn (mean ± std over seeds)")
+        means, bars = spread_bars([r[key] for r in rows], key, scale)
+        ax.bar(x, means, yerr=bars, color="tab:blue", alpha=0.8, capsize=3, label="modn (mean ± std over seeds)")
         ax.plot(x, [scale * r["random"][base_key] for r in rows], "v", color="tab:red", label="random play")
         ax.plot(x, [scale * r["planner"][base_key] for r in rows], "^", color="tab:green", label="planner")
         ax.set_ylabel(label)
@@ -87,8 +105,8 @@ def against_figure(doc: dict, out: Path, letter: str, name: str, xlabel: str) ->
                                             (axes[1], "steps", "mean_steps", 1, "mean steps (failed = cap)")):
         for mode, points in series.items():
             ns = [n for n, _ in points]
-            ax.errorbar(ns, [scale * r[key]["mean"] for _, r in points], yerr=[scale * r[key]["std"] for _, r in points],
-                        marker="o", capsize=3, label=f"modn, {mode} reward")
+            means, bars = spread_bars([r[key] for _, r in points], key, scale)
+            ax.errorbar(ns, means, yerr=bars, marker="o", capsize=3, label=f"modn, {mode} reward")
         first = next(iter(series.values()))
         ns = [n for n, _ in first]
         ax.plot(ns, [scale * r["random"][base_key] for _, r in first], "v--", color="tab:red", label="random play")

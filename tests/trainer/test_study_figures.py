@@ -74,3 +74,15 @@ def test_solved_after_is_the_first_greedy_validation_at_95_percent(tmp_path, cap
                                             "train_window_success": {"mean": 0.9, "std": 0.0, "values": [0.9]}}])
     assert main(["figures", str(reward), "--out", str(tmp_path / "fig"), "--tables"]) == 0
     assert "| 25000 ± 7071 (2 of 3 seeds; 1 never) |" in capsys.readouterr().out
+
+
+def test_error_bars_stop_where_success_and_steps_end():
+    from trainer.study_figures import spread_bars
+
+    # seeds at 99, 40 and 100 %: mean 80 %, std 35 points; the bar must not pass 100 %
+    means, (below, above) = spread_bars([{"mean": 0.797, "std": 0.346}, {"mean": 0.5, "std": 0.1}], "success", 100)
+    assert means[0] + above[0] == pytest.approx(100.0) and means[0] - below[0] == pytest.approx(45.1)
+    assert (below[1], above[1]) == (pytest.approx(10.0), pytest.approx(10.0))
+    # steps 13, 400 and 8: mean 140, std 225; on a log axis the bar must stop at one step, not below 0
+    means, (below, above) = spread_bars([{"mean": 140.7, "std": 225.1}], "steps", 1)
+    assert means[0] - below[0] == pytest.approx(1.0) and above[0] == pytest.approx(225.1)
