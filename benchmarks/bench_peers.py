@@ -38,7 +38,7 @@ import torch
 
 from mission import MissionEnv, Scenario, presets
 from mission.baselines import run_missions, summarize
-from mission.pettingzoo_env import MissionParallelEnv
+from adapters.pettingzoo_env import MissionParallelEnv
 from trainer.evaluate import baseline_reports, eval_missions, report_dict
 
 #: the SB3 settings (hand-picked once for these small worlds, not tuned per scenario; docs/peers.md).
@@ -247,8 +247,8 @@ _NAMES = {"modn": "modn DQN", "dqn": "SB3 DQN (shared)", "ppo": "SB3 PPO (shared
 
 
 def load_adapter(path: str | None):
-    """MissionParallelEnv, or the class of that name in an earlier copy of mission/pettingzoo_env.py, for
-    before/after numbers: ``git show REV:mission/pettingzoo_env.py | sed 's/^from \\./from mission./' > /tmp/x/pz_before.py``,
+    """MissionParallelEnv, or the class of that name in an earlier copy of adapters/pettingzoo_env.py, for
+    before/after numbers: ``git show REV:adapters/pettingzoo_env.py | sed 's/^from \\./from mission./' > /tmp/x/pz_before.py``,
     then ``PYTHONPATH=$PWD:/tmp/x ... adapter --adapter pz_before``."""
     if path is None:
         return MissionParallelEnv

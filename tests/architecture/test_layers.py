@@ -24,6 +24,7 @@ ALLOWED = {
     "export": {"mission", "trainer", "onboard"},
     "bench": {"mission", "wire", "onboard", "export"},
     "report": {"mission"},
+    "adapters": {"mission"},
     "modn": {"mission", "wire", "onboard", "sitl_bridge", "ground", "trainer", "export", "bench", "report"},
 }
 PACKAGES = tuple(ALLOWED)

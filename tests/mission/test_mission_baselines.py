@@ -53,7 +53,7 @@ def test_mission_file_round_trip_and_bad_file():
 def test_pettingzoo_api_and_seed_tests():
     pytest.importorskip("pettingzoo")
     from pettingzoo.test import parallel_api_test, parallel_seed_test
-    from mission.pettingzoo_env import MissionParallelEnv
+    from adapters.pettingzoo_env import MissionParallelEnv
 
     parallel_api_test(MissionParallelEnv(presets.get("paper-fixed")), num_cycles=700)
     parallel_seed_test(lambda: MissionParallelEnv(presets.get("paper-random")))

@@ -17,7 +17,7 @@ from stable_baselines3.common.utils import set_random_seed  # noqa: E402
 
 from mission import presets  # noqa: E402
 from mission.encoder import obs_size  # noqa: E402
-from mission.pettingzoo_env import MissionParallelEnv  # noqa: E402
+from adapters.pettingzoo_env import MissionParallelEnv  # noqa: E402
 
 COPIES = 2
 

@@ -21,14 +21,14 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from . import render as _render
-from .encoder import obs_bounds
-from .env import MissionEnv
-from .errors import InputError
-from .grid import N_ACTIONS
-from .missions import sample_missions
-from .safety import in_grid_mask
-from .scenario import Scenario
+from mission import render as _render
+from mission.encoder import obs_bounds
+from mission.env import MissionEnv
+from mission.errors import InputError
+from mission.grid import N_ACTIONS
+from mission.missions import sample_missions
+from mission.safety import in_grid_mask
+from mission.scenario import Scenario
 
 
 class MissionParallelEnv(ParallelEnv):

@@ -10,7 +10,7 @@ from pettingzoo.utils.conversions import parallel_to_aec  # noqa: E402
 from mission import presets  # noqa: E402
 from mission.baselines import planner_policy  # noqa: E402
 from mission.errors import InputError  # noqa: E402
-from mission.pettingzoo_env import MissionParallelEnv, parallel_env  # noqa: E402
+from adapters.pettingzoo_env import MissionParallelEnv, parallel_env  # noqa: E402
 
 
 def first_missions(env, n):
