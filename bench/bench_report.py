@@ -7,7 +7,6 @@ one that is priced in energy, since that is what flies.
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -211,9 +210,3 @@ def plot(r: dict, path: Path) -> Path:
     os.replace(tmp, path)
     return path
 
-
-def bench_default(scenario: Scenario, **kwargs) -> dict:
-    """run_bench on a freshly exported untrained bundle in a temporary folder."""
-    with tempfile.TemporaryDirectory(prefix="modn-bench-") as tmp:
-        b = default_bundle(scenario, Path(tmp))
-        return run_bench(b, bundle_note=f"untrained {scenario.name} bundle exported for this run", **kwargs)

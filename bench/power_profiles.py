@@ -13,7 +13,7 @@ step is reported separately as its standing draw, the number that actually matte
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 from mission import Scenario
 from mission.errors import InputError
@@ -108,6 +108,3 @@ def decision_energy(profile: PowerProfile, scenario: Scenario, decision_s_here: 
         "estimate": profile.estimate,
     }
 
-
-def profile_dicts(profiles) -> list[dict]:
-    return [asdict(p) for p in profiles]

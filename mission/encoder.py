@@ -83,10 +83,6 @@ def reach(s: Scenario, task_xy: np.ndarray, drone_xy: np.ndarray, remaining: np.
     return out.reshape(batch + lands.shape[-2:]) * (1.0 / (n - 1))
 
 
-def _action_width(s: Scenario) -> int:
-    return N_ACTIONS if s.action_encoding == "onehot" else 1
-
-
 class MirrorRule(Enum):
     """How a segment changes when the grid is mirrored across its main diagonal."""
 

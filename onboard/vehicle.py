@@ -81,9 +81,6 @@ class Vehicle:
     def return_to_launch(self) -> Pending:
         return self.command(mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH)
 
-    def land(self) -> Pending:
-        return self.command(mavlink2.MAV_CMD_NAV_LAND)
-
     def cell_target(self, x: int, y: int) -> tuple[float, float, float]:
         north, east = cell_to_ned(self.s, x, y)
         return float(north), float(east), -float(self.s.altitude_m)
