@@ -14,6 +14,7 @@ import numpy as np
 from mission import Scenario
 from mission.baselines import baseline
 from mission.errors import InputError
+from mission.tables import markdown_table
 from onboard.bundle import check_onnx_section, read_manifest
 
 from .machine import CpuWatch, describe, machine_facts
@@ -80,31 +81,42 @@ def markdown(r: dict) -> str:
             f"{r['n_drones']} drones, network {r['network']}",
             "", f"Machine (measured): {r['machine']['summary']}; " + versions_text(r["machine"]) + ".",
             "", f"Protocol: {r['protocol']}.", "",
-            "| runtime | one drone median µs | p99 µs | fleet (K=%d) median µs | p99 µs | cold start ms (in process / whole process) | peak RSS MB | model bytes (one / fleet) |" % r["n_drones"],
-            "|---|---:|---:|---:|---:|---:|---:|---:|"]
-    for name, x in r["runtimes"].items():
-        one, fl, cs, mb = x["decision_one_drone"], x["decision_fleet"], x["cold_start"], x["model_bytes"]
-        rows.append(f"| {name} | {one['median_us']:.1f} | {one['p99_us']:.1f} | {fl['median_us']:.1f} | {fl['p99_us']:.1f} | "
-                    f"{cs['in_process_ms']:.0f} / {cs['process_wall_ms']:.0f} | {cs['peak_rss_mb']:.1f} | {mb['one']} / {mb['fleet']} |")
-    rows.append("")
+            markdown_table(
+                ["runtime", "one drone median µs", "p99 µs", f"fleet (K={r['n_drones']}) median µs", "p99 µs",
+                 "cold start ms (in process / whole process)", "peak RSS MB", "model bytes (one / fleet)"],
+                [_runtime_row(name, x) for name, x in r["runtimes"].items()]),
+            ""]
     rows.append("Ratios of medians: " + ", ".join(f"{k} {v:.2f}x" for k, v in r["ratios_median"].items()))
     f = r["flight"]
     rows += ["", f"Flight: hover {f['hover_w']:.1f} W x step {f['step_s']:.2f} s ({f['cell_size_m']:g} m cells) = "
                  f"{f['flight_energy_per_step_j']:.0f} J per step; battery {f['battery_wh']:.1f} Wh; mission "
                  f"{f['mission_steps']:.1f} steps ({f['mission_steps_from']}), cap {f['step_cap']}.", "",
-             "| companion computer | active / idle W | speed factor | decision on board ms | share of step | energy / decision mJ | inference / flight ppm | standing draw / hover | battery % per mission: standing / inference | battery % at step cap (standing) |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    for e in r["energy"]:
-        rows.append(f"| {e['profile']} | {e['active_w']:g} / {e['idle_w']:g} | {e['speed_factor']:g} | "
-                    f"{e['decision_ms_on_board']:.3f} | {e['decision_share_of_step_pct']:.4f} % | "
-                    f"{e['energy_per_decision_mj']:.3f} | {e['inference_over_flight_ppm']:.2f} | "
-                    f"{e['standing_draw_share_of_hover_pct']:.2f} % | {e['standing_battery_pct_per_mission']:.3f} % / "
-                    f"{e['inference_battery_pct_per_mission']:.6f} % | {e['standing_battery_pct_at_step_cap']:.2f} % |")
+             markdown_table(
+                 ["companion computer", "active / idle W", "speed factor", "decision on board ms", "share of step",
+                  "energy / decision mJ", "inference / flight ppm", "standing draw / hover",
+                  "battery % per mission: standing / inference", "battery % at step cap (standing)"],
+                 [_energy_row(e) for e in r["energy"]])]
     rows += ["", "Energy per decision = the board's active power x (median numpy decision here x speed factor). "
                  "Standing draw = the board's idle power, on for the whole flight: it, not inference, is the cost."]
     for e in r["energy"]:
         rows.append(f"* {e['profile']}: {e['source']} Estimates: {e['estimate'] or 'none'}.")
     return "\n".join(rows)
+
+
+def _runtime_row(name: str, x: dict) -> list[str]:
+    one, fl, cs, mb = x["decision_one_drone"], x["decision_fleet"], x["cold_start"], x["model_bytes"]
+    return [name, f"{one['median_us']:.1f}", f"{one['p99_us']:.1f}", f"{fl['median_us']:.1f}", f"{fl['p99_us']:.1f}",
+            f"{cs['in_process_ms']:.0f} / {cs['process_wall_ms']:.0f}", f"{cs['peak_rss_mb']:.1f}",
+            f"{mb['one']} / {mb['fleet']}"]
+
+
+def _energy_row(e: dict) -> list[str]:
+    return [e["profile"], f"{e['active_w']:g} / {e['idle_w']:g}", f"{e['speed_factor']:g}",
+            f"{e['decision_ms_on_board']:.3f}", f"{e['decision_share_of_step_pct']:.4f} %",
+            f"{e['energy_per_decision_mj']:.3f}", f"{e['inference_over_flight_ppm']:.2f}",
+            f"{e['standing_draw_share_of_hover_pct']:.2f} %",
+            f"{e['standing_battery_pct_per_mission']:.3f} % / {e['inference_battery_pct_per_mission']:.6f} %",
+            f"{e['standing_battery_pct_at_step_cap']:.2f} %"]
 
 
 def versions_text(machine: dict) -> str:

@@ -17,6 +17,7 @@ import tempfile
 from pathlib import Path
 
 from mission import Scenario
+from mission.tables import markdown_table
 from wire.framing import DROP_REASONS
 
 REPORT_VERSION = 1
@@ -129,22 +130,20 @@ def format_report(r: dict) -> str:
         f"{'COMPLETED' if r['completed'] else 'NOT completed'}, {r['drones_home']}/{r['n_drones']} drones home, "
         f"{r['reserve_violations']} reserve violations ({r['wall_s']:.1f} s wall)",
         "",
-        "|  | fleet (ground truth) | pure simulation |",
-        "|---|---:|---:|",
-        f"| completed | {r['completed']} | {sim['completed']} |",
-        f"| steps | {r['steps'] if r['steps'] is not None else '-'} | {sim['steps']} |",
-        f"| tasks done | {r['tasks_done']}/{r['n_tasks']} | {sim['tasks_done']}/{r['n_tasks']} |",
-        f"| energy left (units) | {', '.join(f'{e:.0f}' for e in r['energy_left'])} | "
-        f"{', '.join(f'{e:.0f}' for e in sim['energy_left'])} |",
-        f"| reserve violations | {r['reserve_violations']} | {sim['reserve_violations']} |",
+        markdown_table(["", "fleet (ground truth)", "pure simulation"], [
+            ["completed", r["completed"], sim["completed"]],
+            ["steps", r["steps"] if r["steps"] is not None else "-", sim["steps"]],
+            ["tasks done", f"{r['tasks_done']}/{r['n_tasks']}", f"{sim['tasks_done']}/{r['n_tasks']}"],
+            ["energy left (units)", ", ".join(f"{e:.0f}" for e in r["energy_left"]),
+             ", ".join(f"{e:.0f}" for e in sim["energy_left"])],
+            ["reserve violations", r["reserve_violations"], sim["reserve_violations"]]]),
         "",
-        "| drone | onboard phase | reason | steps | vetoes | holds | failsafes | bad frames | battery (onboard view) |",
-        "|---:|---|---|---:|---:|---:|---:|---:|---:|",
+        markdown_table(["drone", "onboard phase", "reason", "steps", "vetoes", "holds", "failsafes", "bad frames",
+                        "battery (onboard view)"],
+                       [[o["drone"], o["phase"], o["reason"], o["steps_decided"], o["vetoes"], o["holds"], o["failsafes"],
+                         o["bad_frames"], o["battery_units"]] for o in r["onboard"]], align="rllrrrrrr"),
+        "",
     ]
-    for o in r["onboard"]:
-        lines.append(f"| {o['drone']} | {o['phase']} | {o['reason']} | {o['steps_decided']} | {o['vetoes']} | "
-                     f"{o['holds']} | {o['failsafes']} | {o['bad_frames']} | {o['battery_units']} |")
-    lines.append("")
     lines.append(f"steps within ±{r['step_tolerance']} of the simulation: {r['steps_match']}; "
                  f"energy left: fleet after landing, simulation at the last step. Logs: {r['logs']}")
     return "\n".join(lines)
