@@ -28,7 +28,6 @@ import math
 import time
 import traceback
 from collections import Counter
-from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
@@ -41,6 +40,7 @@ from wire.ids import CommandState, CopterMode
 from .decision import decide
 from .link import Link
 from .log import DecisionLog
+from .settings import AgentConfig  # declared there; imported from here by older code
 from .shield import Shield, Verdict
 from .vehicle import Pending, Vehicle
 from .world import BundleMismatch, WorldModel, WorldState
@@ -55,36 +55,6 @@ class Phase(str, Enum):
     RETURN = "return"
     DONE = "done"
     ABORTED = "aborted"
-
-
-@dataclass
-class AgentConfig:
-    """Timing and safety settings of the loop (simulated seconds unless named wall)."""
-
-    position_period_s: float = 0.25      # LOCAL_POSITION_NED stream period (the fleet's default 4 Hz)
-    battery_period_s: float = 1.0        # BATTERY_STATUS stream period (1 Hz)
-    stale_periods: float = 3.0           # telemetry older than this many periods -> hold
-    stale_return_steps: int = 5          # held this many steps in a row for stale data -> return
-    heartbeat_timeout_s: float = 5.0     # no vehicle heartbeat this long -> hold, then return
-    heartbeat_hz: float = 2.0            # asked of the own vehicle (SET_MESSAGE_INTERVAL): at 1 Hz, 20 % loss
-                                         # loses 5 in a row every ~50 min of flight; at 2 Hz 10 in a row, ~2 months
-    hold_s: float | None = None          # failsafe hold before returning (default: one time step)
-    margin: float | None = None          # shield margin in units (default: one hover step)
-    decide_grace: float = 0.35           # of a step: how long a decision may wait for fresh telemetry
-    setpoints_per_step: int = 8          # the current setpoint is streamed this often per step
-    retry_s: float = 0.2                 # COMMAND_LONG re-send interval until its ACK
-    start_at: float | None = None        # mission clock epoch; default: next step boundary once all fly
-    start_timeout_s: float = 60.0        # start anyway if some drone is not airborne by then
-    takeoff_timeout_s: float = 60.0
-    return_timeout_s: float = 600.0      # RTL + landing must finish within this
-    # the vehicle's own companion-link failsafe (docs/mavlink.md): silent FS_GCS_TIMEOUT -> LOITER,
-    # then this long -> RTL. Once the vehicle has been silent for both and our heartbeat
-    # timeout, it is flying home on its own whatever we send: give up then, not after return_timeout_s
-    vehicle_fs_timeout_s: float = 5.0    # FS_GCS_TIMEOUT
-    vehicle_fs_loiter_s: float = 10.0    # LOITER before its RTL
-    disarm_wait_s: float = 15.0          # landed: wait this long for the vehicle's disarm before DONE
-    max_steps: int | None = None         # default: the scenario's step cap T
-    connect_timeout_wall_s: float = 30.0  # no fleet heard within this many wall seconds -> give up
 
 
 S = mavlink2
@@ -108,7 +78,7 @@ class Agent:
         self.hold_s = self.dt if cfg.hold_s is None else cfg.hold_s
         self.world = WorldModel(self.s, drone, cfg.stale_periods * cfg.position_period_s,
                                 cfg.stale_periods * cfg.battery_period_s, peers_may_age=fleet is not None)
-        self.shield = Shield(self.s, cfg.margin)
+        self.shield = Shield(self.s, cfg.margin, adaptive=getattr(cfg, "reserve", "adaptive") == "adaptive")
         self.vehicle = Vehicle(link, self.s, cfg.retry_s)
         self.phase = Phase.CONNECT
         self.reason = ""

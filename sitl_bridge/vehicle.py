@@ -22,32 +22,12 @@ from wire.ids import CopterMode
 
 from .ardupilot import HOLD_MODES, NO_ARM_MODES
 from .battery import Battery
+from .settings import VehicleConfig  # declared there with every autopilot setting
 from .world import CaptureSession, World
 
 from pymavlink.dialects.v20 import common as mavlink
 
 R = mavlink  # MAV_RESULT_* names
-
-
-@dataclass(frozen=True)
-class VehicleConfig:
-    """Autopilot settings, named after the ArduCopter parameters they stand for."""
-
-    climb_mps: float = 2.5  # WPNAV_SPEED_UP
-    descent_mps: float = 1.5  # WPNAV_SPEED_DN
-    land_mps: float = 1.0  # LAND_SPEED (one value for the whole descent)
-    fence_alt_max_m: float = 100.0  # FENCE_ALT_MAX
-    link_timeout_s: float = 5.0  # FS_GCS_TIMEOUT: companion silent this long -> LOITER
-    link_loiter_s: float = 10.0  # then this long in LOITER, still silent -> RTL
-    battery_margin_wh: float = 0.0  # extra reserve on top of return + landing energy
-    disarm_delay_s: float = 10.0  # DISARM_DELAY: armed on the ground this long -> disarm
-
-    def __post_init__(self) -> None:
-        for name in ("climb_mps", "descent_mps", "land_mps", "fence_alt_max_m", "link_timeout_s", "link_loiter_s"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"vehicle config {name} must be > 0 (got {getattr(self, name)!r})")
-        if self.battery_margin_wh < 0 or self.disarm_delay_s < 0:
-            raise ValueError("vehicle config battery_margin_wh and disarm_delay_s must be >= 0")
 
 
 @dataclass

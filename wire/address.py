@@ -25,13 +25,27 @@ BAUD_RATES = (9600, 19200, 38400, 57600, 100000, 111100, 115200, 230400, 256000,
 
 
 #: default endpoints of `modn sitl` (docs/mavlink.md, "Default endpoints"): ground stations
-#: listen on 14550 (QGroundControl, MAVProxy), drone k's companion on 14551 + k
+#: listen on 14550 (QGroundControl, MAVProxy), drone k's companion on 14551 + k, and the
+#: fleet network (the companions' peer traffic with --serial/--tcp/--udp-each) on 14600.
+#: Every port of ours is named here and only here (a simulated flight's memory network
+#: uses the same numbers, so its logs read like a real flight's).
+LOOPBACK = "127.0.0.1"
 GCS_PORT = 14550
 COMPANION_BASE_PORT = 14551
+FLEET_NET_PORT = 14600
 
 
 def companion_port(drone: int) -> int:
     return COMPANION_BASE_PORT + drone
+
+
+def gcs_address(host: str = LOOPBACK) -> tuple[str, int]:
+    return host, GCS_PORT
+
+
+def fleet_net_address(host: str = LOOPBACK) -> str:
+    """`modn sitl --fleet-net`'s default, HOST:PORT."""
+    return f"{host}:{FLEET_NET_PORT}"
 
 
 class Kind(str, Enum):

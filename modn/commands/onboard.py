@@ -16,8 +16,11 @@ from mission.errors import InputError
 
 
 def add_arguments(p) -> None:
+    from mission.settings import add_flags
+    from onboard.settings import AgentConfig, CompanionRun
+
     p.add_argument("--bundle", required=True, help="policy bundle folder (from `modn export`)")
-    p.add_argument("--drone", type=int, required=True, help="this drone's index k (0-based; its system id is k+1)")
+    add_flags(p, CompanionRun, only=("drone",))
     p.add_argument("--autopilot", metavar="URL", default=None,
                    help="this drone's own flight controller, stock ArduCopter messages only: DEVICE:BAUD (serial, "
                         "e.g. /dev/ttyAMA0:921600 on TELEM2), tcp:HOST:PORT, udpin:HOST:PORT or udpout:HOST:PORT")
@@ -34,15 +37,9 @@ def add_arguments(p) -> None:
     p.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing key file (32 raw bytes or 64 hex digits); unsigned frames are then rejected")
     p.add_argument("--log", metavar="FILE", help="append one JSON line per decision (and a summary) to FILE")
-    p.add_argument("--speed", type=float, default=None,
-                   help="the fleet's time acceleration, if known (default: measured from its timestamps)")
-    p.add_argument("--start-at", type=float, default=None, metavar="SECONDS",
-                   help="simulated time at which the mission clock starts (default: the next step boundary once all fly)")
-    p.add_argument("--max-steps", type=int, default=None, help="step cap (default: the scenario's max_steps)")
-    p.add_argument("--margin", type=float, default=None,
-                   help="shield margin above the return reserve, in energy units (default: one hover step, p_hover)")
-    p.add_argument("--timeout", type=float, default=None, metavar="SECONDS",
-                   help="give up after this many wall-clock seconds (default: bounded by simulated-time limits only)")
+    # --speed, --timeout; --start-at, --max-steps, --margin (onboard/settings.py, docs/onboard.md "Flags")
+    add_flags(p, CompanionRun, skip=("drone",))
+    add_flags(p, AgentConfig)
 
 
 def _missions(args, s):
@@ -67,17 +64,23 @@ def run(args) -> int:
     from onboard.fleetlink import FleetLink
     from onboard.link import Link
     from onboard.log import DecisionLog, print_json
+    from mission.settings import from_args
     from onboard.loop import Agent, AgentConfig
     from onboard.runtime import load_bundle
+    from onboard.settings import CompanionRun
     from wire.address import companion_port
     from wire.signing import load_key
     from wire.tlog import TlogWriter
 
+    from modn.output_paths import check_output_file
+
+    companion = from_args(CompanionRun, args)  # every flag's range, before anything is opened
+    cfg = from_args(AgentConfig, args)
+    check_output_file(args.log, "--log")
+    check_output_file(args.tlog, "--tlog")
     runtime = load_bundle(args.bundle, drone=args.drone)
     s = runtime.scenario
     key = load_key(args.signing_key) if args.signing_key else None
-    if args.max_steps is not None and args.max_steps < 1:
-        raise InputError(f"--max-steps must be >= 1, got {args.max_steps}")
     own_only = args.autopilot is not None
     if own_only and args.connect:
         raise InputError("--connect (the fleet's one radio network) and --autopilot (the own flight controller) "
@@ -88,7 +91,7 @@ def run(args) -> int:
         raise InputError("--autopilot needs --fleet URL (the peers) and --mission FILE (the task list)")
     missions = _missions(args, s) if own_only else None
     tlog = TlogWriter(args.tlog, offset_s=time.time()) if args.tlog else None
-    clock = SimClock(args.speed)
+    clock = SimClock(companion.speed)
     fleet = None
     if own_only:
         link = Link(args.drone, s.n_drones, args.autopilot, signing_key=key, clock=clock, own_only=True,
@@ -102,7 +105,6 @@ def run(args) -> int:
         connect = args.connect or f"udpin:127.0.0.1:{companion_port(args.drone)}"
         link = Link(args.drone, s.n_drones, connect, signing_key=key, clock=clock, tlog=tlog)
     log = DecisionLog(args.log)
-    cfg = AgentConfig(start_at=args.start_at, max_steps=args.max_steps, margin=args.margin)
     agent = Agent(runtime, args.drone, link, log, cfg, fleet=fleet)
 
     def stop(signum, _frame):  # SIGTERM/SIGINT: leave the loop, write the summary, exit non-zero
@@ -114,7 +116,7 @@ def run(args) -> int:
     print_json({"event": "listening", "drone": args.drone, "address": address, "signed": key is not None,
                 **({"fleet": args.fleet} if own_only else {})})
     try:
-        summary = agent.run(wall_timeout_s=args.timeout)
+        summary = agent.run(wall_timeout_s=companion.timeout)
     finally:
         log.close()
         link.close()

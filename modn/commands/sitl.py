@@ -14,22 +14,22 @@ import threading
 
 from mission.errors import InputError
 from modn.scenario_args import add_scenario_args, scenario_from_args
-from wire.address import COMPANION_BASE_PORT, GCS_PORT, companion_port
+from mission.settings import add_flags, from_args
+from sitl_bridge.settings import SitlRun, VehicleConfig
+from wire.address import COMPANION_BASE_PORT, GCS_PORT, LOOPBACK, companion_port, fleet_net_address
 
 DEFAULT_REPORT = "sitl_report.json"
 
 
 def add_arguments(p) -> None:
     add_scenario_args(p)
-    p.add_argument("--seed", type=int, default=0, help="seed of the mission (task cells and lengths) (default: 0)")
     p.add_argument("--mission", metavar="FILE",
                    help="fly this mission file (JSON from mission.Missions.to_json; its scenario is used)")
-    p.add_argument("--speed", type=float, default=1.0,
-                   help="simulated seconds per wall second; every timestamp is simulated time (default: 1)")
+    add_flags(p, SitlRun)  # --seed, --speed, --duration, --until-done (sitl_bridge/settings.py, docs/sitl.md "Flags")
     p.add_argument("--out", action="append", default=[], metavar="URL",
                    help="UDP endpoint where a ground station or companion listens: udp:HOST:PORT, HOST:PORT or PORT "
                         f"(repeatable; default: {GCS_PORT} for a ground station and {COMPANION_BASE_PORT}+k for "
-                        "drone k's companion, all on 127.0.0.1)")
+                        f"drone k's companion, all on {LOOPBACK})")
     p.add_argument("--bind", default="127.0.0.1:0", metavar="HOST:PORT",
                    help="the fleet's own UDP address (default: 127.0.0.1 on a free port, printed at start)")
     each = p.add_mutually_exclusive_group()
@@ -40,11 +40,11 @@ def add_arguments(p) -> None:
     each.add_argument("--tcp", action="store_true",
                       help="each vehicle on a TCP server of its own, like one ArduPilot SITL per vehicle (ports printed)")
     each.add_argument("--udp-each", action="store_true",
-                      help=f"each vehicle sending only its own traffic to 127.0.0.1:{COMPANION_BASE_PORT}+k "
+                      help=f"each vehicle sending only its own traffic to {LOOPBACK}:{COMPANION_BASE_PORT}+k "
                            "(the companion listens there with --autopilot udpin:...)")
-    p.add_argument("--fleet-net", default="127.0.0.1:14600", metavar="HOST:PORT",
+    p.add_argument("--fleet-net", default=fleet_net_address(), metavar="HOST:PORT",
                    help="with --serial/--tcp/--udp-each: the fleet network's UDP endpoint, which the companions "
-                        "join with --fleet udpout:HOST:PORT (default: 127.0.0.1:14600)")
+                        f"join with --fleet udpout:HOST:PORT (default: {fleet_net_address()})")
     p.add_argument("--tlog", metavar="FILE", default=None,
                    help="with --serial/--tcp/--udp-each: write every frame to and from the vehicles and on the fleet "
                         "network to this .tlog")
@@ -54,17 +54,10 @@ def add_arguments(p) -> None:
                    help="fault injection per link, e.g. 'drop=5;2:blackout=30-40;3:mute=60,drain=1.5' (see docs/sitl.md)")
     p.add_argument("--report", default=DEFAULT_REPORT, metavar="FILE",
                    help=f"where the ground-truth report (JSON) is written at the end (default: ./{DEFAULT_REPORT})")
-    p.add_argument("--duration", type=float, default=None, metavar="SIM_S",
-                   help="stop after this many simulated seconds (default: run until SIGINT/SIGTERM)")
-    p.add_argument("--until-done", action="store_true",
-                   help="stop once every task is done and every vehicle has landed")
     p.add_argument("--rate", action="append", default=[], metavar="MESSAGE=HZ",
                    help="telemetry rate of one message in simulated Hz, e.g. --rate GLOBAL_POSITION_INT=10 "
                         "(0 disables it; repeatable; ground stations can also use MAV_CMD_SET_MESSAGE_INTERVAL)")
-    p.add_argument("--link-timeout", type=float, default=None, metavar="S",
-                   help="companion-link failsafe: silent this long -> LOITER (simulated s, default 5, like FS_GCS_TIMEOUT)")
-    p.add_argument("--battery-margin-wh", type=float, default=None, metavar="WH",
-                   help="battery failsafe reserve on top of the return + landing energy (default 0)")
+    add_flags(p, VehicleConfig)  # --link-timeout, --battery-margin-wh
 
 
 def parse_endpoint(text: str) -> tuple[str, int]:
@@ -98,20 +91,6 @@ def parse_rates(items: list[str]) -> dict[int, float]:
     return rates
 
 
-def _check_writable(path: str) -> None:
-    """Fail before flying, not after, if the report cannot be written."""
-    import tempfile
-    from pathlib import Path
-
-    folder = Path(path).resolve().parent
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=folder, prefix=".sitl-check-"):
-            pass
-    except OSError as exc:
-        raise InputError(f"--report {path}: cannot write in {folder} ({exc.strerror})") from None
-
-
 def _bind(text: str) -> tuple[str, int]:
     """--bind: the fleet's own socket, HOST:PORT (port 0 = any free port)."""
     from wire.address import Kind, parse_address
@@ -120,52 +99,64 @@ def _bind(text: str) -> tuple[str, int]:
 
 
 def run(args) -> int:
-    import dataclasses
+    setup = _configure(args)
+    fleet, endpoints = _open(setup)
+    return _report(args, setup, fleet, _serve(args, setup, fleet, endpoints))
 
+
+def _configure(args) -> dict:
+    """Every flag, file and spec checked, before anything is opened (a bad one is exit 2)."""
     from mission.missions import read_mission_file
+    from modn.output_paths import check_output_file
     from sitl_bridge.faults import parse_faults
-    from sitl_bridge.fleet import Fleet
     from wire.signing import load_key
-    from ground.report import truth_report, write_json_atomic
-    from sitl_bridge.vehicle import VehicleConfig
 
+    run_cfg = from_args(SitlRun, args)
+    vehicle = from_args(VehicleConfig, args)
     if args.mission:
         scenario, missions = read_mission_file(args.mission)
     else:
         scenario, missions = scenario_from_args(args), None
-    if not (args.speed > 0 and args.speed <= 1000):
-        raise InputError(f"--speed must be in (0, 1000], got {args.speed}")
-    if args.duration is not None and not args.duration > 0:
-        raise InputError(f"--duration must be > 0, got {args.duration}")
     each = "serial" if args.serial else "tcp" if args.tcp else "udp" if args.udp_each else None
-    if each is None:
-        outs = [parse_endpoint(o) for o in args.out] or (
-            [("127.0.0.1", GCS_PORT)] + [("127.0.0.1", companion_port(k)) for k in range(scenario.n_drones)])
-    else:  # the fleet speaks only to the per-vehicle endpoints; --out endpoints get everything, as a GCS
-        outs = [parse_endpoint(o) for o in args.out]
-        fleet_net = _bind(args.fleet_net)
+    outs = [parse_endpoint(o) for o in args.out]
+    if each is None and not outs:
+        outs = [(LOOPBACK, GCS_PORT)] + [(LOOPBACK, companion_port(k)) for k in range(scenario.n_drones)]
+    # (with --serial/--tcp/--udp-each the fleet speaks only to the per-vehicle endpoints; --out ones get all, as a GCS)
+    fleet_net = _bind(args.fleet_net)
     faults = parse_faults(args.faults, scenario.n_drones)  # a bad spec fails before anything starts
-    _check_writable(args.report)
+    check_output_file(args.report, "--report")
+    check_output_file(args.tlog, "--tlog")
     key = load_key(args.signing_key) if args.signing_key else None
-    cfg = {}
-    if args.link_timeout is not None:
-        cfg["link_timeout_s"] = args.link_timeout
-    if args.battery_margin_wh is not None:
-        cfg["battery_margin_wh"] = args.battery_margin_wh
-    config = dataclasses.replace(VehicleConfig(), **cfg)
-    fleet = Fleet(scenario, missions, seed=args.seed, speed=args.speed, outs=outs, bind=_bind(args.bind),
-                  faults=faults, signing_key=key, vehicle_config=config, rates_hz=parse_rates(args.rate))
+    return dict(run=run_cfg, vehicle=vehicle, scenario=scenario, missions=missions, each=each, outs=outs,
+                fleet_net=fleet_net, faults=faults, key=key, bind=_bind(args.bind), rates=parse_rates(args.rate),
+                tlog=args.tlog, fleet_net_text=args.fleet_net)
 
-    endpoints = None
-    if each is not None:
-        from sitl_bridge.endpoints import SitlEndpoints
 
-        try:
-            endpoints = SitlEndpoints(each, scenario.n_drones, [companion_port(k) for k in range(scenario.n_drones)],
-                                      fleet_net=fleet_net, tlog_path=args.tlog)
-        except OSError as exc:
-            raise InputError(f"cannot open the per-vehicle endpoints or --fleet-net {args.fleet_net}: {exc.strerror}") from None
-        fleet.outs.append(endpoints.address)
+def _open(setup: dict):
+    """The fleet (not yet started) and, with --serial/--tcp/--udp-each, the per-vehicle endpoints."""
+    from sitl_bridge.fleet import Fleet
+
+    scenario, run_cfg = setup["scenario"], setup["run"]
+    fleet = Fleet(scenario, setup["missions"], seed=run_cfg.seed, speed=run_cfg.speed, outs=setup["outs"],
+                  bind=setup["bind"], faults=setup["faults"], signing_key=setup["key"],
+                  vehicle_config=setup["vehicle"], rates_hz=setup["rates"])
+    if setup["each"] is None:
+        return fleet, None
+    from sitl_bridge.endpoints import SitlEndpoints
+
+    try:
+        endpoints = SitlEndpoints(setup["each"], scenario.n_drones, [companion_port(k) for k in range(scenario.n_drones)],
+                                  fleet_net=setup["fleet_net"], tlog_path=setup["tlog"])
+    except OSError as exc:
+        raise InputError(f"cannot open the per-vehicle endpoints or --fleet-net {setup['fleet_net_text']}: "
+                         f"{exc.strerror}") from None
+    fleet.outs.append(endpoints.address)
+    return fleet, endpoints
+
+
+def _serve(args, setup: dict, fleet, endpoints):
+    """Run until SIGINT/SIGTERM, --duration or --until-done; returns the fleet's ground truth."""
+    run_cfg = setup["run"]
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
@@ -183,9 +174,9 @@ def run(args) -> int:
             stop.wait(0.1)
             if fleet.error is not None:
                 break
-            if args.duration is not None and fleet.now() >= args.duration:
+            if run_cfg.duration is not None and fleet.now() >= run_cfg.duration:
                 break
-            if args.until_done and fleet.world.all_done and all(v.landed for v in fleet.vehicles):
+            if run_cfg.until_done and fleet.world.all_done and all(v.landed for v in fleet.vehicles):
                 break
     finally:
         for sig, handler in previous.items():
@@ -193,7 +184,14 @@ def run(args) -> int:
         truth = fleet.stop() if fleet._thread is not None else None
         if endpoints is not None:
             endpoints.stop()
-    report = None if truth is None else truth_report(scenario, truth)
+    return truth
+
+
+def _report(args, setup: dict, fleet, truth) -> int:
+    """Write the ground-truth report (on stdout if the file cannot be written: never lose it)."""
+    from ground.report import truth_report, write_json_atomic
+
+    report = None if truth is None else truth_report(setup["scenario"], truth)
     if report is not None:
         try:
             write_json_atomic(args.report, report)
