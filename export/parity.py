@@ -6,6 +6,10 @@ mission environment, every other reading of the bundle — ONNX Runtime and onnx
 call and each drone loaded alone) — must give max |dQ| <= 1e-5 and the same greedy action
 wherever the source's top-two Q gap exceeds 1e-4 (below that, float32 rounding may
 legitimately flip a near-tie).
+
+:func:`compare` is the one comparison of an artifact's Q-values with its source's: the ONNX
+graphs and the numpy runtime here, the C (float32 and int8) and Lua targets in
+export/targets/ call it too, so "agrees" means the same thing for every artifact.
 """
 from __future__ import annotations
 
@@ -13,13 +17,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from mission import MissionEnv, Scenario
 from mission.baselines import planner_policy
-from onboard.runtime import load_bundle
-
-from .onnx_graphs import load_bundle_onnx, ort_session, reference_eval
 
 MAX_ABS_DQ = 1e-5
 ARGMAX_GAP = 1e-4
@@ -43,22 +43,46 @@ def sample_states(s: Scenario, n: int, seed: int) -> np.ndarray:
     return np.concatenate(out)[:n].astype(np.float32)
 
 
-def compare(reference: np.ndarray, other: np.ndarray) -> dict[str, Any]:
-    """max |dQ| and greedy-action agreement of ``other`` against ``reference`` (..., 10)."""
+_DEFAULT = -1e300  # "the module's MAX_ABS_DQ, read at call time"
+
+
+def compare(reference: np.ndarray, other: np.ndarray, max_abs_dq: float | None = _DEFAULT,
+            other_argmax: np.ndarray | None = None) -> dict[str, Any]:
+    """max |dQ| and greedy-action agreement of ``other`` (..., 10) against ``reference``.
+    ``passed``: max |dQ| <= ``max_abs_dq`` (None: not checked, e.g. int8) and the same argmax
+    wherever the reference's top-two gap exceeds ARGMAX_GAP. ``other_argmax`` is the
+    artifact's own greedy choice when it computes one (default: argmax of ``other``)."""
     if other.shape != reference.shape:
         raise ValueError(f"parity: output shaped {other.shape}, expected {reference.shape}")
+    max_abs_dq = MAX_ABS_DQ if max_abs_dq == _DEFAULT else max_abs_dq
     top2 = np.sort(reference, axis=-1)[..., -2:]
-    decisive = (top2[..., 1] - top2[..., 0]) > ARGMAX_GAP
-    mismatch = (reference.argmax(-1) != other.argmax(-1)) & decisive
+    gap = top2[..., 1] - top2[..., 0]
+    decisive = gap > ARGMAX_GAP
+    chosen = other.argmax(-1) if other_argmax is None else np.asarray(other_argmax)
+    agree = reference.argmax(-1) == chosen
+    mismatch = ~agree & decisive
     dq = float(np.max(np.abs(reference.astype(np.float64) - other))) if np.isfinite(other).all() else float("inf")
+    chosen_q = np.take_along_axis(reference, np.clip(chosen, 0, reference.shape[-1] - 1)[..., None], -1)[..., 0]
+    spread = np.maximum(reference.max(-1) - reference.min(-1), 1e-12)
     return {"max_abs_dq": dq, "argmax_checked": int(decisive.sum()), "argmax_mismatch": int(mismatch.sum()),
-            "passed": bool(dq <= MAX_ABS_DQ and mismatch.sum() == 0)}
+            "argmax_agreement": float(agree.mean()),
+            # what a flipped choice costs in the reference's own values, and how near a tie the flips were
+            "q_regret_mean": float((reference.max(-1) - chosen_q).mean()),
+            "q_regret_max": float((reference.max(-1) - chosen_q).max()),
+            "flips_max_rel_gap": float((gap / spread)[~agree].max()) if (~agree).any() else 0.0,
+            "passed": bool((max_abs_dq is None or dq <= max_abs_dq) and mismatch.sum() == 0)}
 
 
 def run_parity(qnet, bundle: Path, manifest: dict[str, Any], n_states: int = DEFAULT_STATES,
                seed: int = 0) -> dict[str, Any]:
     """Compare every runtime against torch on states from the environment; returns the
     report written into the manifest (``passed`` is False if any runtime disagrees)."""
+    import torch
+
+    from onboard.runtime import load_bundle
+
+    from .onnx_graphs import load_bundle_onnx, ort_session, reference_eval
+
     s = Scenario.from_dict(manifest["scenario"])
     states = sample_states(s, n_states, seed)
     with torch.no_grad():

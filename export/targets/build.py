@@ -20,7 +20,7 @@ from onboard.runtime import load_bundle
 from onboard.shield import default_margin
 
 from . import c_gen
-from .int8 import float_flash_bytes, quantise
+from .int8 import LAYOUTS, float_flash_bytes, quantise_fleet
 from .states import sample_world_states
 
 TARGETS = ("c", "lua")
@@ -74,7 +74,7 @@ def _stage_bundle(src: Path, stage: Path, checkpoint=None, parity_states_bundle:
 
 
 def _generate_c(s: Scenario, rt, drones, quant: str, margin: float, note: str, stage: Path, seed: int,
-                n_states: int, min_agreement: float) -> dict[str, Any]:
+                n_states: int, min_agreement: float, weights: str = "wide") -> dict[str, Any]:
     from .c_parity import c_parity
 
     layers = {d: rt.layers(d) for d in drones}
@@ -82,14 +82,14 @@ def _generate_c(s: Scenario, rt, drones, quant: str, margin: float, note: str, s
     nets: dict[int, list] = layers
     if quant == "int8":
         calib = sample_world_states(s, max(200, n_states), seed + CALIBRATION_SEED_OFFSET).obs(s)
-        nets = {d: quantise(L, calib) for d, L in layers.items()}
-        weight_bytes = sum(q.flash_bytes for L in nets.values() for q in L)
+        nets = quantise_fleet(layers, calib)
+        weight_bytes = sum(q.flash_bytes(weights) for L in nets.values() for q in L)
     else:
         weight_bytes = float_bytes
     (stage / c_gen.HEADER).write_text(c_gen.header(s, drones, quant, note), encoding="utf-8")
-    (stage / c_gen.SOURCE).write_text(c_gen.source(s, nets, quant, margin, note), encoding="utf-8")
+    (stage / c_gen.SOURCE).write_text(c_gen.source(s, nets, quant, margin, note, weights), encoding="utf-8")
     states = sample_world_states(s, n_states, seed)
-    parity = c_parity(s, rt, stage, drones, quant, states, margin, min_agreement)
+    parity = c_parity(s, rt, stage, drones, quant, states, margin, min_agreement, nets if quant == "int8" else None)
     if not parity["passed"]:
         failed = [k for k, ok in parity["checks"].items() if not ok]
         raise InputError(f"the {quant} C target fails its parity gate ({'; '.join(failed)}): greedy agreement "
@@ -97,6 +97,7 @@ def _generate_c(s: Scenario, rt, drones, quant: str, margin: float, note: str, s
                          f"{parity['decide_mismatch']} decisions differ, {parity['below_reserve']} below the reserve, "
                          f"on {parity['states']} states x {len(drones)} drones; nothing written")
     return {"files": [c_gen.SOURCE, c_gen.HEADER], "quant": quant, "drones": list(drones),
+            **({"int8_weights": weights} if quant == "int8" else {}),
             "weight_bytes": weight_bytes, "float32_weight_bytes": float_bytes,
             "weight_bytes_ratio": weight_bytes / float_bytes, "shield_margin": margin,
             "state_sampler": "mission.MissionEnv random/planner mix, 1 in 4 batteries redrawn in [0, B] "
@@ -105,7 +106,8 @@ def _generate_c(s: Scenario, rt, drones, quant: str, margin: float, note: str, s
 
 def export_target(src, out, target: str, quant: str = "float32", drone: int | None = None, force: bool = False,
                   parity_states: int = DEFAULT_STATES, seed: int = 0, checkpoint=None,
-                  parity_states_bundle: int = 10_000, int8_min_agreement: float = 0.995) -> dict[str, Any]:
+                  parity_states_bundle: int = 10_000, int8_min_agreement: float | None = None,
+                  int8_weights: str = "wide") -> dict[str, Any]:
     """Write OUT = the bundle of SRC plus the ``target`` files; returns the new manifest."""
     from export.bundle_writer import json_default, place_bundle
 
@@ -114,8 +116,12 @@ def export_target(src, out, target: str, quant: str = "float32", drone: int | No
         raise InputError(f"--target must be one of {', '.join(TARGETS)}, got {target!r}")
     if quant not in QUANTS:
         raise InputError(f"--quant must be one of {', '.join(QUANTS)}, got {quant!r}")
+    if int8_weights not in LAYOUTS:
+        raise InputError(f"--int8-weights must be one of {', '.join(LAYOUTS)}, got {int8_weights!r}")
     if quant == "int8" and target != "c":
         raise InputError("--quant int8 is a C target option (the Lua applet runs float weights)")
+    if int8_min_agreement is None:
+        from .c_parity import INT8_MIN_AGREEMENT as int8_min_agreement
     if not 0.5 <= int8_min_agreement <= 1.0:
         raise InputError(f"--int8-min-agreement must be in [0.5, 1], got {int8_min_agreement}")
     if parity_states < 10:
@@ -138,7 +144,8 @@ def export_target(src, out, target: str, quant: str = "float32", drone: int | No
         margin = default_margin(s)
         note = f"scenario {s.name}, weights.npz sha256 {manifest['files']['weights.npz']['sha256'][:16]}"
         if target == "c":
-            info = _generate_c(s, rt, drones, quant, margin, note, stage, seed, parity_states, int8_min_agreement)
+            info = _generate_c(s, rt, drones, quant, margin, note, stage, seed, parity_states, int8_min_agreement,
+                               int8_weights)
         else:
             from .lua_gen import generate_lua
 

@@ -1,11 +1,12 @@
 """Bundle -> one C99 source and one header with the whole decision (docs/embedded.md).
 
-The generated part holds only data: the scenario's constants, the shield's return-energy
-and home-move tables, and the weights as ``const`` arrays, input-major (w[i][o], the bundle's
-own layout) for the vectorisable loop of templates/modn_core.c. The logic is templates/modn_core.c, the same for
-every bundle. No malloc, no global state, no set-up call: every function is re-entrant.
-Doubles are printed with ``repr`` and float32 with numpy's shortest round-trip form, so
-the C constants are bit-identical to the ones mission/ computes.
+The generated part holds data (the encoder's float32 value tables, the shield's tables per
+cell and action, the weights as ``const`` arrays: float32 input-major as the bundle stores
+them, or int8 packed output-major for the integer kernel) and the encoder, one C snippet
+per segment of mission.encoder.layout (C_SEGMENTS). The logic is templates/modn_core.c, the
+same for every bundle. No malloc, no global state, no set-up call, no double: every
+function is re-entrant. float32 is printed in numpy's shortest round-trip form, so the C
+constants are bit-identical to the ones mission/ computes.
 """
 from __future__ import annotations
 
@@ -14,21 +15,20 @@ from importlib import resources
 import numpy as np
 
 from mission import N_ACTIONS, Scenario
-from mission.encoder import obs_size
+from mission.encoder import layout, obs_size
 
-from .int8 import QuantLayer
+from .int8 import QuantLayer, groups, pack_weights
+from .shield_table import shield_tables
 
 SOURCE, HEADER = "modn_policy.c", "modn_policy.h"
 
 
 def _f32(v) -> str:
-    text = np.format_float_scientific(np.float32(v), unique=True, trim="-")
+    v = np.float32(v)
+    if np.isinf(v):
+        return "INFINITY" if v > 0 else "-INFINITY"
+    text = np.format_float_scientific(v, unique=True, trim="-")
     return f"{text}f"
-
-
-def _f64(v: float) -> str:
-    text = repr(float(v))
-    return text if any(c in text for c in ".en") else text + ".0"
 
 
 def _array(ctype: str, name: str, values, fmt, per_line: int = 8) -> str:
@@ -58,7 +58,7 @@ def header(s: Scenario, drones: tuple[int, ...], quant: str, note: str) -> str:
 /* What the onboard world model holds (onboard/world.py WorldState), one fleet-wide state.
  * Cells are (x, y) with 0 <= x, y < MODN_GRID, the base at (MODN_GRID-1, MODN_GRID-1). */
 struct modn_state {{
-    double battery[MODN_N_DRONES];         /* each drone's battery in policy units (B - used); may be < 0 */
+    float battery[MODN_N_DRONES];          /* each drone's battery in policy units (B - used), float32; may be < 0 */
     int32_t task_xy[MODN_N_TASKS][2];      /* each task's cell (x, y) */
     int32_t remaining[MODN_N_TASKS];       /* each task's steps of work left, 0 = done */
     int32_t drone_xy[MODN_N_DRONES][2];    /* each drone's current cell (x, y) */
@@ -81,67 +81,143 @@ int modn_shield(int drone, const struct modn_state *s, int action);
 int modn_drone_loaded(int drone);
 /* sizeof(struct modn_state), for callers that marshal states from another language */
 unsigned modn_state_bytes(void);
+/* which kernel this build runs: "dsp" (SMLAD/SXTB16), "portable" (C99 integers) or "float32" */
+const char *modn_kernel(void);
 
 #endif
 """
 
 
-def source(s: Scenario, nets: dict[int, list], quant: str, margin: float, note: str) -> str:
-    """``nets`` {drone: [(w (in, out), b (out,)) float32 ...]} or {drone: [QuantLayer ...]}."""
+#: C for each encoder segment (mission.encoder.SEGMENTS, by name and action encoding): the
+#: generated encoder is these snippets in the order mission.encoder.layout(scenario) lists, so
+#: a segment the C target does not know is refused at export instead of silently missing
+C_SEGMENTS = {
+    "task_cells": ("2 * MODN_N_TASKS", "for (j = 0; j < MODN_N_TASKS; ++j) { obs[o++] = MODN_SPAN_F[s->task_xy[j][0]]; "
+                   "obs[o++] = MODN_SPAN_F[s->task_xy[j][1]]; }"),
+    "drone_cells": ("2 * MODN_N_DRONES", "for (k = 0; k < MODN_N_DRONES; ++k) { obs[o++] = MODN_SPAN_F[s->drone_xy[k][0]]; "
+                    "obs[o++] = MODN_SPAN_F[s->drone_xy[k][1]]; }"),
+    "last_actions/scaled": ("MODN_N_DRONES", "for (k = 0; k < MODN_N_DRONES; ++k) obs[o++] = MODN_ACTION_F[s->last_action[k]];"),
+    "last_actions/onehot": ("MODN_N_DRONES * MODN_N_ACTIONS", "for (k = 0; k < MODN_N_DRONES; ++k) for (j = 0; j < MODN_N_ACTIONS; ++j) "
+                            "obs[o++] = j == s->last_action[k] ? 1.0f : 0.0f;"),
+    "remaining": ("MODN_N_TASKS", "for (j = 0; j < MODN_N_TASKS; ++j) obs[o++] = MODN_REMAINING_F[s->remaining[j]];"),
+    "battery": ("MODN_N_DRONES", "for (k = 0; k < MODN_N_DRONES; ++k) { const float b = s->battery[k] * MODN_INV_BATTERY_F; "
+                "obs[o++] = b < -1.0f ? -1.0f : (b > 1.0f ? 1.0f : b); }"),
+    "reach": ("9 * MODN_N_DRONES", "for (k = 0; k < MODN_N_DRONES; ++k) for (j = 0; j < 9; ++j) obs[o++] = MODN_SPAN_F["
+              "nearest_open_task(s, clampi(s->drone_xy[k][0] + DX[j], 0, MODN_GRID - 1), "
+              "clampi(s->drone_xy[k][1] + DY[j], 0, MODN_GRID - 1))];"),
+}
+
+
+def segment_key(s: Scenario, name: str) -> str:
+    return f"{name}/{s.action_encoding}" if name == "last_actions" else name
+
+
+def encoder_macro(s: Scenario) -> str:
+    """MODN_ENCODE_SEGMENTS: the encoder, one snippet per segment of mission.encoder.layout."""
+    from mission.errors import InputError
+
+    parts = []
+    for seg in layout(s):
+        key = segment_key(s, seg["name"])
+        if key not in C_SEGMENTS:
+            raise InputError(f"the C target has no encoder for segment {key!r} of mission/encoder.py "
+                             f"(known: {', '.join(C_SEGMENTS)}); add it to export/targets/c_gen.py C_SEGMENTS")
+        size, code = C_SEGMENTS[key]
+        parts.append(f"/* {seg['name']}: {seg['size']} values at {seg['offset']}, {seg['scale']} ({size}) */ {code}")
+    body = " \\\n    ".join(parts)
+    return ("/* the encoder, generated from mission.encoder.layout(scenario) */\n#define MODN_ENCODE_SEGMENTS(s, obs, o) do { "
+            "int j, k; \\\n    " + body + " \\\n    (void)j; (void)k; } while (0)\n")
+
+
+def _tables(s: Scenario, margin: float) -> list[str]:
+    n, L = s.grid_size, s.max_task_length
+    act, t = shield_tables(s, margin)
+    return [f"#define MODN_MAX_TASK_LENGTH {L}",
+            f"#define MODN_INV_BATTERY_F {_f32(np.float32(1.0 / s.battery))}", "",
+            "/* the encoder's float32 values, as mission.encoder rounds them: cell / (N - 1), action / 9, tau / L */",
+            _array("float", "MODN_SPAN_F", (np.arange(n) * (1.0 / (n - 1))).astype(np.float32), _f32),
+            _array("float", "MODN_ACTION_F", (np.arange(N_ACTIONS) * (1.0 / (N_ACTIONS - 1))).astype(np.float32), _f32),
+            _array("float", "MODN_REMAINING_F", (np.arange(L + 1) * (1.0 / L)).astype(np.float32), _f32),
+            "/* the shield per (cell, action), index (x * N + y) * 10 + action: the action clipped at the grid edge,",
+            " * and the least float32 battery that keeps the return reserve + margin after it (shield_table.py) */",
+            _array("unsigned char", "MODN_SHIELD_ACTION", act, str, 30),
+            _array("float", "MODN_SHIELD_MIN_BATTERY", t, _f32, 6),
+            "/* first move of a cheapest flight home per cell (mission.safety.home_action_table) */",
+            _array("unsigned char", "MODN_HOME_ACTION", s.home_actions, str, 25)]
+
+
+def _int8_layer(tag: str, L: QuantLayer, last: bool, weights: str) -> tuple[list[str], str]:
+    words = pack_weights(L.wq, weights)
+    arrays = [_array("uint32_t", f"W_{tag}", words, lambda v: f"0x{int(v):08x}u", 8),
+              _array("int32_t", f"I_{tag}", L.bias, str, 12)]
+    if last:
+        arrays += [_array("float", f"M_{tag}", L.mult, _f32), _array("float", f"B_{tag}", L.b, _f32)]
+        return arrays, f"{{W_{tag}, I_{tag}, 0, 0, M_{tag}, B_{tag}}}"
+    arrays.append(_array("int32_t", f"M_{tag}", L.m, str, 8))
+    return arrays, f"{{W_{tag}, I_{tag}, M_{tag}, {L.shift}, 0, 0}}"
+
+
+def _forward(widths: list[int], quant: str, inv0: str | None) -> str:
+    calls, n = [], len(widths) - 1
+    if quant == "int8":
+        g = [groups(w) for w in widths]
+        calls.append(f"quantise_obs(obs, {inv0}, (h)[0], {widths[0]}, {g[0]})")
+        for i in range(n):
+            src = f"(h)[{i % 2}]"
+            calls.append(f"dense_last(&(net)[{i}], {src}, (q), {g[i]}, {widths[i + 1]})" if i == n - 1 else
+                         f"dense_hidden(&(net)[{i}], {src}, (h)[{(i + 1) % 2}], {g[i]}, {widths[i + 1]}, {g[i + 1]})")
+    else:
+        src = "(obs)"
+        for i in range(n):
+            dst = "(q)" if i == n - 1 else f"(h)[{i % 2}]"
+            calls.append(f"dense(&(net)[{i}], {src}, {dst}, {0 if i == n - 1 else 1}, {widths[i]}, {widths[i + 1]})")
+            src = dst
+    return ("/* the forward pass, layer by layer, sizes as constants */\n#define MODN_FORWARD(net, obs, h, q) do { \\\n    "
+            + "; \\\n    ".join(calls) + "; \\\n} while (0)\n")
+
+
+def source(s: Scenario, nets: dict[int, list], quant: str, margin: float, note: str, weights: str = "wide") -> str:
+    """``nets`` {drone: [(w (in, out), b (out,)) float32 ...]} or {drone: [QuantLayer ...]};
+    ``weights`` the int8 layout (int8.LAYOUTS)."""
     first = next(iter(nets.values()))
     widths = [obs_size(s)] + [(L.wq.shape[0] if quant == "int8" else L[0].shape[1]) for L in first]
     out = [f"/* {SOURCE}: generated by `modn export --target c` ({note}). Do not edit. */",
-           f'#include "{HEADER}"', "",
+           f'#include "{HEADER}"', "#include <math.h>", "",
            f"#define MODN_N_LAYERS {len(first)}",
            f"#define MODN_MAX_WIDTH {max(widths)}",
-           f"#define MODN_ONEHOT {1 if s.action_encoding == 'onehot' else 0}",
+           f"#define MODN_MAX_WORDS {2 * max(groups(w) for w in widths)}",
            f"#define MODN_REACH {1 if s.reach_features else 0}",
-           f"#define MODN_CLIP_FLOWN {1 if s.clip_energy == 'flown' else 0}",
-           f"#define MODN_INV_SPAN {_f64(1.0 / (s.grid_size - 1))}",
-           f"#define MODN_INV_ACTION {_f64(1.0 / (N_ACTIONS - 1))}",
-           f"#define MODN_INV_TASK_LENGTH {_f64(1.0 / s.max_task_length)}",
-           f"#define MODN_INV_BATTERY {_f64(1.0 / s.battery)}",
-           f"#define MODN_P_HOVER {_f64(s.p_hover)}",
-           f"#define MODN_STRAIGHT_COST {_f64(s.straight_cost)}",
-           f"#define MODN_DIAGONAL_COST {_f64(s.diagonal_cost)}",
-           f"#define MODN_EXECUTE_COST {_f64(s.execute_cost)}",
-           f"#define MODN_SHIELD_MARGIN {_f64(margin)}", "",
-           "/* return energy B_R of every cell (mission.safety.cheapest_return_energy), row-major x * N + y */",
-           _array("double", "MODN_RETURN_ENERGY", s.return_energy_table, _f64, 4),
-           "/* first move of a cheapest flight home per cell (mission.safety.home_action_table) */",
-           _array("unsigned char", "MODN_HOME_ACTION", s.home_actions, str, 25)]
+           f"#define MODN_WIDE {1 if weights == 'wide' else 0}", *_tables(s, margin)]
     if quant == "int8":
-        out.append("struct modn_layer { int n_in, n_out; const signed char *w; const float *mult; const float *b; "
-                   "float inv_in_scale; };\n")
+        out.append("/* w: int8 weights (int8.py pack_weights), bias: where the sums start; hidden: m, shift; "
+                   "output: mult, b */\n"
+                   "struct modn_layer { const uint32_t *w; const int32_t *bias; const int32_t *m; int shift; "
+                   "const float *mult; const float *b; };\n")
     else:
-        out.append("struct modn_layer { int n_in, n_out; const float *w; const float *b; };\n")
+        out.append("struct modn_layer { const float *w; const float *b; };\n")
     for d, layers in nets.items():
         rows = []
         for i, L in enumerate(layers):
             tag = f"D{d}_L{i}"
             if quant == "int8":
-                assert isinstance(L, QuantLayer)
-                n_out, n_in = L.wq.shape
-                out.append(_array("signed char", f"W_{tag}", L.wq.T, str, 24))  # input-major
-                out.append(_array("float", f"M_{tag}", L.mult, _f32))
-                out.append(_array("float", f"B_{tag}", L.b, _f32))
-                rows.append(f"{{{n_in}, {n_out}, W_{tag}, M_{tag}, B_{tag}, {_f32(L.inv_in_scale)}}}")
+                arrays, row = _int8_layer(tag, L, i == len(layers) - 1, weights)
+                out += arrays
+                rows.append(row)
             else:
                 w, b = L
-                n_in, n_out = w.shape
                 out.append(_array("float", f"W_{tag}", w, _f32))  # input-major, as the bundle stores it
                 out.append(_array("float", f"B_{tag}", b, _f32))
-                rows.append(f"{{{n_in}, {n_out}, W_{tag}, B_{tag}}}")
+                rows.append(f"{{W_{tag}, B_{tag}}}")
         out.append(f"static const struct modn_layer NET_D{d}[MODN_N_LAYERS] = {{\n    " + ",\n    ".join(rows) + "\n};\n")
     table = ", ".join(f"NET_D{d}" if d in nets else "0" for d in range(s.n_drones))
     out.append(f"static const struct modn_layer *const MODN_NETS[MODN_N_DRONES] = {{{table}}};\n")
-    calls, src = [], "(obs)"
-    for i in range(len(widths) - 1):
-        last = i == len(widths) - 2
-        dst = "(q)" if last else f"(h)[{i % 2}]"
-        calls.append(f"dense(&(net)[{i}], {src}, {dst}, {0 if last else 1}, {widths[i]}, {widths[i + 1]})")
-        src = dst
-    out.append("/* the forward pass, layer by layer, sizes as constants */\n#define MODN_FORWARD(net, obs, h, q) do { \\\n    "
-               + "; \\\n    ".join(calls) + "; \\\n} while (0)\n")
+    if quant == "int8":
+        invs = {_f32(L[0].inv_in_scale) for L in nets.values()}
+        if len(invs) != 1:  # one input scale for every drone: the obs is shared (int8.quantise_fleet)
+            raise ValueError("int8 networks of one build must share the first layer's input scale")
+        out.append(_forward(widths, quant, invs.pop()))
+    else:
+        out.append(_forward(widths, quant, None))
+    out.append(encoder_macro(s))
     out.append(resources.files("export.targets").joinpath("templates/modn_core.c").read_text(encoding="utf-8"))
     return "\n".join(out)

@@ -1,12 +1,15 @@
 """The C target's parity gate: the generated code, compiled here, against the numpy runtime
 and the onboard shield on the same raw world states (docs/embedded.md, "Parity").
 
-float32: the C encoder's vector equals mission.encoder.encode's bit for bit, Q-values are
-within 1e-5 and the greedy action is the same wherever the top-two gap exceeds 1e-4, and
-``modn_decide`` equals the onboard shielded action on every state (at a near-tie, the
-shielded action of either side). int8: greedy agreement >= 99.5 % of (state, drone)
-pairs, the C shield equals the onboard shield applied to the int8 network's own choice,
-and no shielded action leaves less than the return reserve.
+Both kinds: the C encoder's vector equals mission.encoder.encode's bit for bit except the
+battery segment (float32 arithmetic on a float32 battery: within 2 float32 steps); the C
+shield equals the float32 shield rule (shield_table.py) on the C network's own argmax, and
+no decision leaves less than the return reserve + margin in float64. float32: Q-values
+within 1e-5 of the numpy runtime and the same argmax wherever the top-two gap exceeds 1e-4
+(export.parity.compare), and ``modn_decide`` equal to the onboard shielded action (either
+side of a near-tie; the float32 shield's extra caution of <= 2 float32 steps of battery
+counted apart). int8: Q-values bit-identical to int8.forward (the integer arithmetic in
+numpy) and greedy agreement with the float network >= the bar on every (state, drone).
 """
 from __future__ import annotations
 
@@ -15,13 +18,18 @@ from pathlib import Path
 
 import numpy as np
 
+from export.parity import compare
 from mission import Scenario
+from mission.encoder import layout
 
 from .host_c import CPolicy, compile_shared
-from .states import ARGMAX_GAP, WorldStates, above_reserve, onboard_decisions
+from .shield_table import shield_f32, shield_tables
+from .states import WorldStates, above_reserve, onboard_decisions
 
 MAX_ABS_DQ = 1e-5
-INT8_MIN_AGREEMENT = 0.995
+INT8_MIN_AGREEMENT = 0.999
+#: the battery feature is b * (1/B) in float32 on the device, in float64 onboard
+BATTERY_ULPS = 2
 
 
 def run_c_policy(lib: CPolicy, states: WorldStates, drones) -> dict[str, np.ndarray]:
@@ -45,61 +53,67 @@ def run_c_policy(lib: CPolicy, states: WorldStates, drones) -> dict[str, np.ndar
     return {"obs": obs, "q": q, "act": act, "decide": decide}
 
 
-def c_parity(s: Scenario, rt, c_dir: Path, drones: tuple[int, ...], quant: str, states: WorldStates,
-             margin: float, min_agreement: float = INT8_MIN_AGREEMENT) -> dict:
-    from onboard.shield import shield_actions
+def encoder_ulps(s: Scenario, got: np.ndarray, ref: np.ndarray) -> tuple[int, int]:
+    """(float32 steps between the C and numpy vectors outside the battery segment, inside it)."""
+    steps = np.abs(got.view(np.int32).astype(np.int64) - ref.astype(np.float32).view(np.int32).astype(np.int64))
+    bat = np.zeros(got.shape[-1], bool)
+    for seg in layout(s):
+        if seg["name"] == "battery":
+            bat[seg["offset"]:seg["offset"] + seg["size"]] = True
+    return int(steps[:, ~bat].max(initial=0)), int(steps[:, bat].max(initial=0))
 
+
+def _shield_report(s, states, drones, got, executed, alternative, margin) -> dict:
+    act_t, min_b = shield_tables(s, margin)
+    pos, bat = states.pos[:, list(drones)], states.battery[:, list(drones)].astype(np.float32)
+    own = shield_f32(s, act_t, min_b, pos, bat, np.clip(got["act"], 0, 9))
+    # the float32 shield's extra caution: the onboard (float64) choice, shielded by the float32 rule
+    cautious = [shield_f32(s, act_t, min_b, pos, bat, np.clip(a, 0, 9)) for a in (executed, alternative)]
+    onboard_ok = (got["decide"] == executed) | (got["decide"] == alternative)
+    cautious_ok = (got["decide"] == cautious[0]) | (got["decide"] == cautious[1])
+    return {"shield_equal_on_own_argmax": int((got["decide"] == own).sum()),
+            "decide_equal_onboard": int((got["decide"] == executed).sum()),
+            "decide_near_tie_other_side": int(((got["decide"] != executed) & onboard_ok).sum()),
+            "decide_float32_shield_caution": int((~onboard_ok & cautious_ok).sum()),
+            "decide_mismatch": int((~onboard_ok & ~cautious_ok).sum()),
+            "below_reserve": int((~above_reserve(s, states, drones, got["decide"], margin)).sum())}
+
+
+def c_parity(s: Scenario, rt, c_dir: Path, drones: tuple[int, ...], quant: str, states: WorldStates,
+             margin: float, min_agreement: float = INT8_MIN_AGREEMENT, qnets: dict | None = None) -> dict:
     with tempfile.TemporaryDirectory(prefix="modn-c-parity-") as tmp:
         lib = CPolicy(compile_shared(c_dir, Path(tmp) / "modn_policy.so"), s)
         got = run_c_policy(lib, states, drones)
         bad_drone = [lib.decide(d, lib.state(*states.one(0))) for d in (-1, s.n_drones)]
         null_state = lib.decide(drones[0], None)
+        kernel = lib.kernel()
     ref_obs = states.obs(s)
     q_ref, executed, alternative = onboard_decisions(s, rt, states, drones, margin)
-    top2 = np.sort(q_ref, axis=-1)[..., -2:]
-    decisive = top2[..., 1] - top2[..., 0] > ARGMAX_GAP
-    agree = got["act"] == q_ref.argmax(-1)
-    decide_ok = (got["decide"] == executed) | (got["decide"] == alternative)
-    own_shield, _ = shield_actions(s, states.pos[:, list(drones)], states.battery[:, list(drones)],
-                                   np.clip(got["act"], 0, 9), margin)
-    reserve_ok = above_reserve(s, states, drones, got["decide"], margin)
-    finite = bool(np.isfinite(got["q"]).all())
-    # what a flipped choice costs in the float network's own values: Q(best) - Q(chosen), and
-    # how close to a tie the flips were (top-two gap / the state's Q spread)
-    chosen_q = np.take_along_axis(q_ref, np.clip(got["act"], 0, 9)[..., None], -1)[..., 0]
-    regret = q_ref.max(-1) - chosen_q
-    rel_gap = (top2[..., 1] - top2[..., 0]) / np.maximum(q_ref.max(-1) - q_ref.min(-1), 1e-12)
-    report = {
-        "states": len(states), "drones": list(drones), "quant": quant,
-        "encoder_max_abs_diff": float(np.abs(got["obs"].astype(np.float64) - ref_obs).max()),
-        "max_abs_dq": float(np.abs(got["q"].astype(np.float64) - q_ref).max()) if finite else float("inf"),
-        "argmax_agreement": float(agree.mean()),
-        "argmax_checked": int(decisive.sum()),
-        "argmax_agreement_where_gap_over_1pct_of_spread": float(agree[rel_gap > 0.01].mean()) if (rel_gap > 0.01).any() else 1.0,
-        "flips_max_rel_gap": float(rel_gap[~agree].max()) if (~agree).any() else 0.0,
-        "q_regret_mean": float(regret.mean()), "q_regret_max": float(regret.max()),
-        "argmax_mismatch_where_decisive": int((~agree & decisive).sum()),
-        "decide_equal_onboard": int((got["decide"] == executed).sum()),
-        "decide_near_tie_other_side": int(((got["decide"] != executed) & decide_ok).sum()),
-        "decide_mismatch": int((~decide_ok).sum()),
-        "shield_equal_on_own_argmax": int((got["decide"] == own_shield).sum()),
-        "shield_changed_action": int((executed != q_ref.argmax(-1)).sum()),  # clipped or vetoed
-        "below_reserve": int((~reserve_ok).sum()),
-        "bad_drone_returns": bad_drone, "null_state_returns": null_state,
-    }
+    cmp = compare(q_ref, got["q"], None if quant == "int8" else MAX_ABS_DQ, other_argmax=got["act"])
+    ulps, bat_ulps = encoder_ulps(s, got["obs"], ref_obs)
+    report = {"states": len(states), "drones": list(drones), "quant": quant, "kernel": kernel,
+              "encoder_max_float32_steps": ulps, "encoder_battery_max_float32_steps": bat_ulps,
+              **{k: cmp[k] for k in ("max_abs_dq", "argmax_agreement", "argmax_checked", "q_regret_mean",
+                                     "q_regret_max", "flips_max_rel_gap")},
+              "argmax_mismatch_where_decisive": cmp["argmax_mismatch"],
+              **_shield_report(s, states, drones, got, executed, alternative, margin),
+              "shield_changed_action": int((executed != q_ref.argmax(-1)).sum()),  # clipped or vetoed
+              "bad_drone_returns": bad_drone, "null_state_returns": null_state}
     pairs = got["decide"].size
-    checks = {
-        "encoder bit-identical": report["encoder_max_abs_diff"] == 0.0,
-        "C shield = onboard shield on the C argmax": report["shield_equal_on_own_argmax"] == pairs,
-        "never below the reserve": report["below_reserve"] == 0,
-        "bad drone index and NULL give -1": bad_drone == [-1, -1] and null_state == -1,
-    }
+    checks = {"encoder bit-identical (battery within 2 float32 steps)": ulps == 0 and bat_ulps <= BATTERY_ULPS,
+              "C shield = float32 shield rule on the C argmax": report["shield_equal_on_own_argmax"] == pairs,
+              "never below the reserve": report["below_reserve"] == 0,
+              "bad drone index and NULL give -1": bad_drone == [-1, -1] and null_state == -1}
     if quant == "int8":
+        from .int8 import forward
+
+        emulated = np.stack([forward(qnets[d], got["obs"]) for d in drones], axis=1)
+        report["max_abs_dq_vs_integer_model"] = float(np.abs(emulated.astype(np.float64) - got["q"]).max())
         report["min_agreement"] = min_agreement
+        checks["Q bit-identical to the integer model (int8.forward)"] = report["max_abs_dq_vs_integer_model"] == 0.0
         checks[f"int8 argmax agreement >= {min_agreement:.1%}"] = report["argmax_agreement"] >= min_agreement
     else:
-        checks[f"max |dQ| <= {MAX_ABS_DQ:g}"] = report["max_abs_dq"] <= MAX_ABS_DQ
-        checks["same argmax where the top-two gap > 1e-4"] = report["argmax_mismatch_where_decisive"] == 0
+        checks[f"max |dQ| <= {MAX_ABS_DQ:g}, the same argmax where the top-two gap > 1e-4"] = cmp["passed"]
         checks["modn_decide = onboard shielded action"] = report["decide_mismatch"] == 0
     report["checks"] = checks
     report["passed"] = all(checks.values())

@@ -43,7 +43,7 @@ def state_type(s: Scenario):
     K, Kt = s.n_drones, s.n_tasks
 
     class ModnState(ctypes.Structure):
-        _fields_ = [("battery", ctypes.c_double * K), ("task_xy", ctypes.c_int32 * (2 * Kt)),
+        _fields_ = [("battery", ctypes.c_float * K), ("task_xy", ctypes.c_int32 * (2 * Kt)),
                     ("remaining", ctypes.c_int32 * Kt), ("drone_xy", ctypes.c_int32 * (2 * K)),
                     ("last_action", ctypes.c_int32 * K)]
     return ModnState
@@ -51,7 +51,7 @@ def state_type(s: Scenario):
 
 def pack_state(cls, task_xy, pos, last_action, remaining, battery):
     st = cls()
-    st.battery[:] = [float(v) for v in battery]
+    st.battery[:] = [float(v) for v in battery]  # c_float: rounded to nearest float32, as the caller must
     st.task_xy[:] = [int(v) for v in np.ravel(task_xy)]
     st.remaining[:] = [int(v) for v in remaining]
     st.drone_xy[:] = [int(v) for v in np.ravel(pos)]
@@ -71,9 +71,9 @@ class CPolicy:
         for name, args in (("modn_q", [ctypes.c_int, fp, fp]), ("modn_act", [ctypes.c_int, fp]),
                            ("modn_decide", [ctypes.c_int, sp]), ("modn_encode", [sp, fp]),
                            ("modn_shield", [ctypes.c_int, sp, ctypes.c_int]), ("modn_drone_loaded", [ctypes.c_int]),
-                           ("modn_state_bytes", [])):
+                           ("modn_state_bytes", []), ("modn_kernel", [])):
             f = getattr(self.lib, name)
-            f.argtypes, f.restype = args, (ctypes.c_uint if name == "modn_state_bytes" else ctypes.c_int)
+            f.argtypes, f.restype = args, {"modn_state_bytes": ctypes.c_uint, "modn_kernel": ctypes.c_char_p}.get(name, ctypes.c_int)
         if self.lib.modn_state_bytes() != ctypes.sizeof(self.State):
             raise RuntimeError(f"struct modn_state is {self.lib.modn_state_bytes()} bytes in C, "
                                f"{ctypes.sizeof(self.State)} in the ctypes mirror")
@@ -95,6 +95,9 @@ class CPolicy:
     def encode(self, st) -> np.ndarray | None:
         x = np.zeros(self.n_obs, np.float32)
         return x if self.lib.modn_encode(ctypes.byref(st), self._fptr(x)) == 0 else None
+
+    def kernel(self) -> str:
+        return self.lib.modn_kernel().decode()
 
     def decide(self, drone: int, st) -> int:
         return self.lib.modn_decide(drone, ctypes.byref(st) if st is not None else None)

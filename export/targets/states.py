@@ -13,13 +13,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from export.parity import ARGMAX_GAP  # below it, float32 sum order may legitimately flip the argmax
 from mission import MissionEnv, Scenario
 from mission.baselines import planner_policy
 from mission.encoder import encode
 from onboard.shield import default_margin, shield_actions
 
-#: below this top-two Q gap the float32 sum order may legitimately flip the argmax (export/parity.py)
-ARGMAX_GAP = 1e-4
 
 
 @dataclass

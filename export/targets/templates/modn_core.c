@@ -1,17 +1,12 @@
 /* ---- modn decision core (export/targets/templates/modn_core.c; docs/embedded.md) ----
- * Everything above this line is generated data; everything below is the same for every bundle.
- * The encoder, shield and grid rules mirror mission/encoder.py, mission/safety.py and
- * onboard/shield.py; the export-time parity gate proves they agree on every state tried.
- * Doubles where onboard uses float64 (scales, battery, return energy), so the encoder's
- * float32 values and the shield's comparisons round exactly as numpy's do. */
-
-static const signed char DX[10] = {0, 0, -1, 1, -1, 1, -1, 1, 0, 0};
-static const signed char DY[10] = {-1, 1, 0, 0, -1, -1, 1, 1, 0, 0};
-/* MOVE_FOR[dx + 1][dy + 1]: the action of a displacement, HOVER for (0, 0) (mission/grid.py) */
-static const unsigned char MOVE_FOR[3][3] = {{4, 2, 6}, {0, 8, 1}, {5, 3, 7}};
-
-static int clampi(int v, int lo, int hi) { return v < lo ? lo : (v > hi ? hi : v); }
-static int absi(int v) { return v < 0 ? -v : v; }
+ * Everything above this line is generated data (and the encoder, generated from
+ * mission/encoder.py's segments); everything below is the same for every bundle.
+ * No double anywhere: a Cortex-M4 has a single-precision FPU only, and every double
+ * operation there is a libgcc call. The encoder reads float32 tables computed by mission/
+ * at export time; the shield compares the float32 battery with a float32 threshold per
+ * (cell, action) chosen so that it never allows what the float64 shield vetoes
+ * (export/targets/shield_table.py proves the rule; tests/export/test_shield_table.py
+ * searches for a counter-example). */
 
 int modn_drone_loaded(int drone)
 {
@@ -20,36 +15,181 @@ int modn_drone_loaded(int drone)
 
 unsigned modn_state_bytes(void) { return (unsigned)sizeof(struct modn_state); }
 
-/* The layer sizes reach dense() as constants (MODN_FORWARD), so the compiler specialises
- * each call: the loop over outputs unrolls and its sums stay in registers.
- * Both kinds run input-major: for each input i, every output's sum gets x[i] * w[i][o].
- * Each output still adds its terms in input order (so float results do not depend on the
- * compiler), but the inner loop over outputs has no dependency chain and vectorises. */
 #if MODN_INT8
-/* int8 weights x int16 activations -> int32 sums, one float multiply per output (per-channel
- * scale); export/targets/int8.py explains the scheme and why the activations are 16-bit */
-static void dense(const struct modn_layer *L, const float *restrict x, float *restrict y, int relu,
-                  const int n_in, const int n_out)
+/* int8 weights x int16 activations -> int32 sums, output-major, the sums in registers
+ * (export/targets/int8.py: the scheme, and the weight layout this kernel reads).
+ * Activations travel as packed int16 pairs in 32-bit words (x[2k] low half, x[2k+1] high).
+ * Weights: one 32-bit word per output and 4 inputs, bytes ordered (w0, w2, w1, w3), so
+ * SXTB16 of the word is the int16 pair (w0, w1) and SXTB16 of the word rotated by 8 is
+ * (w2, w3): two SMLADs, four multiply-adds, no repacking. Outputs go in blocks of 4 (then
+ * 2, then 1) whose words are interleaved group by group, so one pointer walks them.
+ * The DSP path (SMLAD/SXTB16, ACLE intrinsics) and the portable C99 path compute the same
+ * integers, so the Q-values are bit-identical on any core (checked on host, M4 and M7). */
+#if defined(__ARM_FEATURE_DSP) && !defined(MODN_PORTABLE)
+#include <arm_acle.h>
+#define MODN_KERNEL "dsp"
+#define MAC2(acc, w, x) ((acc) = __smlad((int32_t)(w), (int32_t)(x), (acc)))
+#if !MODN_WIDE
+static inline int32_t dot4(int32_t acc, uint32_t w, uint32_t xa, uint32_t xb)
 {
-    int32_t acc[MODN_MAX_WIDTH];  /* |acc| <= 127 * 32767 * n_in < 2^31 (checked at export) */
-    int i, o;
+    int32_t hi;
+    __asm__("sxtb16 %0, %1, ror #8" : "=r"(hi) : "r"(w));
+    acc = __smlad((int32_t)__sxtb16((int32_t)w), (int32_t)xa, acc);
+    return __smlad(hi, (int32_t)xb, acc);
+}
+#endif
+#else
+#define MODN_KERNEL "portable"
+static int32_t s16(uint32_t x, int half) { return (int32_t)((x >> (16 * half)) & 0xFFFFu) - (int32_t)(((x >> (16 * half)) & 0x8000u) << 1); }
+#define MAC2(acc, w, x) ((acc) += s16((w), 0) * s16((x), 0) + s16((w), 1) * s16((x), 1))
+#if !MODN_WIDE
+static int32_t s8(uint32_t w, int byte) { return (int32_t)((w >> (8 * byte)) & 0xFFu) - (int32_t)(((w >> (8 * byte)) & 0x80u) << 1); }
+static int32_t dot4(int32_t acc, uint32_t w, uint32_t xa, uint32_t xb)
+{
+    return acc + s16(xa, 0) * s8(w, 0) + s16(xa, 1) * s8(w, 2) + s16(xb, 0) * s8(w, 1) + s16(xb, 1) * s8(w, 3);
+}
+#endif
+#endif
+
+#if MODN_WIDE && defined(__ARM_FEATURE_DSP) && !defined(MODN_PORTABLE)
+/* The wide layout's 4-output block on a DSP core, the hot loop of the whole decision: per
+ * group of 4 inputs one LDRD of the activations, two LDMs of the 4 outputs' 8 weight words
+ * and 8 SMLADs (16 multiply-adds in 13 instructions). The sums start at init[0..3] and stay
+ * in r4-r7. n_g >= 1. The same integers as the C loop below (tests compare the paths). */
+void modn_block4(const uint32_t *w, const uint32_t *x, const uint32_t *x_end, int32_t *acc, const int32_t *init);
+__asm__(".syntax unified\n.thumb\n.text\n.align 2\n.global modn_block4\n.type modn_block4, %function\n.thumb_func\n"
+        "modn_block4:\n"
+        "    push {r4-r11, lr}\n"
+        "    ldr r12, [sp, #36]\n"
+        "    ldmia r12, {r4-r7}\n"
+        "1:  ldrd r8, r9, [r1], #8\n"
+        "    ldmia r0!, {r10, r11, r12, lr}\n"
+        "    smlad r4, r10, r8, r4\n"
+        "    smlad r4, r11, r9, r4\n"
+        "    smlad r5, r12, r8, r5\n"
+        "    smlad r5, lr, r9, r5\n"
+        "    ldmia r0!, {r10, r11, r12, lr}\n"
+        "    smlad r6, r10, r8, r6\n"
+        "    smlad r6, r11, r9, r6\n"
+        "    smlad r7, r12, r8, r7\n"
+        "    smlad r7, lr, r9, r7\n"
+        "    cmp r1, r2\n"
+        "    bne 1b\n"
+        "    stmia r3, {r4-r7}\n"
+        "    pop {r4-r11, pc}\n"
+        ".size modn_block4, .-modn_block4\n");
+#define MODN_ASM_BLOCK4 1
+#else
+#define MODN_ASM_BLOCK4 0
+#endif
+
+#if MODN_WIDE
+/* wide layout: the int8 weights held as int16 pairs, 2 words per output and group of 4
+ * inputs (twice the flash of the packed layout, no SXTB16: one SMLAD per 2 multiply-adds) */
+#define GROUP(a, w, xa, xb) do { MAC2(a, (w)[0], xa); MAC2(a, (w)[1], xb); } while (0)
+#define WPG 2
+#else
+/* packed layout: 4 int8 weights a word, sign-extended in registers by SXTB16 */
+#define GROUP(a, w, xa, xb) ((a) = dot4((a), (w)[0], (xa), (xb)))
+#define WPG 1
+#endif
+
+/* acc[o] for all outputs: x has n_g groups of 4 inputs (2 words each); w in blocks of 4
+ * outputs (then 2, then 1), group by group, WPG words per output and group */
+static inline void sums(const uint32_t *restrict w, const uint32_t *restrict x, int32_t *restrict acc,
+                        const int32_t *init, const int n_g, const int n_out)
+{
+    int o = 0, g;
+#if MODN_ASM_BLOCK4
+    for (; o + 4 <= n_out; o += 4, w += 4 * WPG * n_g)
+        modn_block4(w, x, x + 2 * n_g, acc + o, init + o);
+#endif
+    for (; o + 4 <= n_out; o += 4) {
+        int32_t a0 = init[o], a1 = init[o + 1], a2 = init[o + 2], a3 = init[o + 3];
+        const uint32_t *xp = x;
+        for (g = 0; g < n_g; ++g, xp += 2, w += 4 * WPG) {
+            const uint32_t xa = xp[0], xb = xp[1];
+            GROUP(a0, w, xa, xb);
+            GROUP(a1, w + WPG, xa, xb);
+            GROUP(a2, w + 2 * WPG, xa, xb);
+            GROUP(a3, w + 3 * WPG, xa, xb);
+        }
+        acc[o] = a0; acc[o + 1] = a1; acc[o + 2] = a2; acc[o + 3] = a3;
+    }
+    for (; o + 2 <= n_out; o += 2) {
+        int32_t a0 = init[o], a1 = init[o + 1];
+        const uint32_t *xp = x;
+        for (g = 0; g < n_g; ++g, xp += 2, w += 2 * WPG) {
+            GROUP(a0, w, xp[0], xp[1]);
+            GROUP(a1, w + WPG, xp[0], xp[1]);
+        }
+        acc[o] = a0; acc[o + 1] = a1;
+    }
+    for (; o < n_out; ++o) {
+        int32_t a0 = init[o];
+        for (g = 0; g < n_g; ++g, w += WPG)
+            GROUP(a0, w, x[2 * g], x[2 * g + 1]);
+        acc[o] = a0;
+    }
+}
+
+/* a hidden layer: the sums start at the bias (in accumulator units); the output is
+ * relu((acc * m[o] + 2^(31 + shift)) >> (32 + shift)) saturated to int16, all in integers
+ * (the next layer's input scale is folded into m at export), written as packed pairs and
+ * padded with zeros to the next layer's n_g_next groups */
+static inline int32_t requant(int32_t acc, int32_t m, const int shift)
+{
+    const int64_t t = (int64_t)acc * m + ((int64_t)1 << (31 + shift));
+    /* relu: t <= 0 -> 0, so no right shift of a negative number (implementation-defined) */
+    const int32_t v = t <= 0 ? 0 : (int32_t)((uint64_t)t >> 32) >> shift;
+    return v > 32767 ? 32767 : v;
+}
+
+static inline void dense_hidden(const struct modn_layer *L, const uint32_t *restrict x, uint32_t *restrict y,
+                                const int n_g, const int n_out, const int n_g_next)
+{
+    int32_t acc[MODN_MAX_WIDTH];
+    const int shift = L->shift;
+    int o;
+    sums(L->w, x, acc, L->bias, n_g, n_out);
+    for (o = 0; o + 1 < n_out; o += 2)
+        y[o >> 1] = (uint32_t)requant(acc[o], L->m[o], shift) | ((uint32_t)requant(acc[o + 1], L->m[o + 1], shift) << 16);
+    if (o < n_out)
+        y[o >> 1] = (uint32_t)requant(acc[o], L->m[o], shift);
+    for (o = (n_out + 1) >> 1; o < 2 * n_g_next; ++o)
+        y[o] = 0;
+}
+
+/* the output layer: q[o] = acc * mult[o] + b[o] in float32 (its int bias is 0) */
+static inline void dense_last(const struct modn_layer *L, const uint32_t *restrict x, float *restrict q, const int n_g,
+                              const int n_out)
+{
+    int32_t acc[MODN_MAX_WIDTH];
+    int o;
+    sums(L->w, x, acc, L->bias, n_g, n_out);
     for (o = 0; o < n_out; ++o)
-        acc[o] = 0;
+        q[o] = (float)acc[o] * L->mult[o] + L->b[o];
+}
+
+/* the first layer's input: x * inv_scale in float32, saturated, rounded half away from zero */
+static void quantise_obs(const float *obs, float inv, uint32_t *x, const int n_in, const int n_g)
+{
+    int i;
+    for (i = 0; i < 2 * n_g; ++i)
+        x[i] = 0;
     for (i = 0; i < n_in; ++i) {
-        float v = x[i] * L->inv_in_scale;
-        const signed char *w = L->w + (long)i * n_out;
+        float v = obs[i] * inv;
         int32_t xq;
         v = v > 32767.0f ? 32767.0f : (v < -32767.0f ? -32767.0f : v);
         xq = v >= 0.0f ? (int32_t)(v + 0.5f) : -(int32_t)(0.5f - v);
-        for (o = 0; o < n_out; ++o)
-            acc[o] += xq * (int32_t)w[o];
-    }
-    for (o = 0; o < n_out; ++o) {
-        float v = (float)acc[o] * L->mult[o] + L->b[o];
-        y[o] = (relu && v < 0.0f) ? 0.0f : v;
+        x[i >> 1] |= ((uint32_t)xq & 0xFFFFu) << (16 * (i & 1));
     }
 }
 #else
+#define MODN_KERNEL "float32"
+/* float32: input-major (for each input i every output's sum gets x[i] * w[i][o]); each
+ * output adds its terms in input order, so the result does not depend on the compiler
+ * (C99 mode: no FMA contraction), and the loop over outputs vectorises on a host */
 static void dense(const struct modn_layer *L, const float *restrict x, float *restrict y, int relu,
                   const int n_in, const int n_out)
 {
@@ -58,6 +198,8 @@ static void dense(const struct modn_layer *L, const float *restrict x, float *re
         y[o] = L->b[o];
     for (i = 0; i < n_in; ++i) {
         const float xi = x[i], *w = L->w + (long)i * n_out;
+        if (xi == 0.0f)  /* exact: adding 0 * w (w finite) leaves every sum unchanged */
+            continue;
         for (o = 0; o < n_out; ++o)
             y[o] += xi * w[o];
     }
@@ -67,15 +209,21 @@ static void dense(const struct modn_layer *L, const float *restrict x, float *re
 }
 #endif
 
+const char *modn_kernel(void) { return MODN_KERNEL; }
+
 int modn_q(int drone, const float *obs, float *q)
 {
+#if MODN_INT8
+    uint32_t h[2][MODN_MAX_WORDS];
+#else
     float h[2][MODN_MAX_WIDTH];
+#endif
     const struct modn_layer *net;
     int i;
     if (!modn_drone_loaded(drone) || obs == 0 || q == 0)
         return -1;
     net = MODN_NETS[drone];
-    MODN_FORWARD(net, obs, h, q);  /* generated: one dense() per layer with its sizes as constants */
+    MODN_FORWARD(net, obs, h, q);  /* generated: one layer call per layer with its sizes as constants */
     for (i = 0; i < MODN_N_ACTIONS; ++i)  /* a NaN must never pass as a Q-value */
         if (!(q[i] == q[i]))
             return -1;
@@ -99,111 +247,70 @@ int modn_act(int drone, const float *obs)
     return argmax10(q);
 }
 
+static int cell_ok(const int32_t *xy) { return xy[0] >= 0 && xy[0] < MODN_GRID && xy[1] >= 0 && xy[1] < MODN_GRID; }
+
 static int state_ok(const struct modn_state *s)
 {
     int j, k;
-    for (j = 0; j < MODN_N_TASKS; ++j) {
-        if (s->task_xy[j][0] < 0 || s->task_xy[j][0] >= MODN_GRID || s->task_xy[j][1] < 0 ||
-            s->task_xy[j][1] >= MODN_GRID || s->remaining[j] < 0)
+    for (j = 0; j < MODN_N_TASKS; ++j)
+        if (!cell_ok(s->task_xy[j]) || s->remaining[j] < 0 || s->remaining[j] > MODN_MAX_TASK_LENGTH)
             return 0;
-    }
     for (k = 0; k < MODN_N_DRONES; ++k) {
-        double b = s->battery[k];
-        if (s->drone_xy[k][0] < 0 || s->drone_xy[k][0] >= MODN_GRID || s->drone_xy[k][1] < 0 ||
-            s->drone_xy[k][1] >= MODN_GRID || s->last_action[k] < 0 || s->last_action[k] >= MODN_N_ACTIONS)
+        const float b = s->battery[k];
+        if (!cell_ok(s->drone_xy[k]) || s->last_action[k] < 0 || s->last_action[k] >= MODN_N_ACTIONS)
             return 0;
-        if (!(b == b) || b - b != 0.0)  /* NaN or infinite */
+        if (!(b == b) || b - b != 0.0f)  /* NaN or infinite */
             return 0;
     }
     return 1;
 }
 
+#if MODN_REACH
+static const signed char DX[10] = {0, 0, -1, 1, -1, 1, -1, 1, 0, 0};
+static const signed char DY[10] = {-1, 1, 0, 0, -1, -1, 1, 1, 0, 0};
+
+static int clampi(int v, int lo, int hi) { return v < lo ? lo : (v > hi ? hi : v); }
+static int absi(int v) { return v < 0 ? -v : v; }
+
+/* steps from the cell (x, y) to the nearest open task, MODN_GRID - 1 when none is open */
+static int nearest_open_task(const struct modn_state *s, int x, int y)
+{
+    int j, best = MODN_GRID - 1;
+    for (j = 0; j < MODN_N_TASKS; ++j) {
+        if (s->remaining[j] > 0) {
+            int ddx = absi(x - s->task_xy[j][0]), ddy = absi(y - s->task_xy[j][1]);
+            int d = ddx > ddy ? ddx : ddy;
+            if (d < best)
+                best = d;
+        }
+    }
+    return best;
+}
+#endif
+
 int modn_encode(const struct modn_state *s, float *obs)
 {
-    int j, k, o = 0;
+    int o = 0;
     if (s == 0 || obs == 0)
         return -1;
     if (!state_ok(s))
         return -2;
-    for (j = 0; j < MODN_N_TASKS; ++j) {
-        obs[o++] = (float)((double)s->task_xy[j][0] * MODN_INV_SPAN);
-        obs[o++] = (float)((double)s->task_xy[j][1] * MODN_INV_SPAN);
-    }
-    for (k = 0; k < MODN_N_DRONES; ++k) {
-        obs[o++] = (float)((double)s->drone_xy[k][0] * MODN_INV_SPAN);
-        obs[o++] = (float)((double)s->drone_xy[k][1] * MODN_INV_SPAN);
-    }
-    for (k = 0; k < MODN_N_DRONES; ++k) {
-#if MODN_ONEHOT
-        int a;
-        for (a = 0; a < MODN_N_ACTIONS; ++a)
-            obs[o++] = (a == s->last_action[k]) ? 1.0f : 0.0f;
-#else
-        obs[o++] = (float)((double)s->last_action[k] * MODN_INV_ACTION);
-#endif
-    }
-    for (j = 0; j < MODN_N_TASKS; ++j)
-        obs[o++] = (float)((double)s->remaining[j] * MODN_INV_TASK_LENGTH);
-    for (k = 0; k < MODN_N_DRONES; ++k) {
-        double b = s->battery[k] * MODN_INV_BATTERY;
-        obs[o++] = (float)(b < -1.0 ? -1.0 : (b > 1.0 ? 1.0 : b));
-    }
-#if MODN_REACH
-    /* steps from each action's landing cell to the nearest open task (mission/encoder.py, reach) */
-    for (k = 0; k < MODN_N_DRONES; ++k) {
-        int a;
-        for (a = 0; a < 9; ++a) {
-            int lx = clampi(s->drone_xy[k][0] + DX[a], 0, MODN_GRID - 1);
-            int ly = clampi(s->drone_xy[k][1] + DY[a], 0, MODN_GRID - 1);
-            int best = MODN_GRID - 1;
-            for (j = 0; j < MODN_N_TASKS; ++j) {
-                if (s->remaining[j] > 0) {
-                    int ddx = absi(lx - s->task_xy[j][0]), ddy = absi(ly - s->task_xy[j][1]);
-                    int d = ddx > ddy ? ddx : ddy;
-                    if (d < best)
-                        best = d;
-                }
-            }
-            obs[o++] = (float)((double)best * MODN_INV_SPAN);
-        }
-    }
-#endif
+    MODN_ENCODE_SEGMENTS(s, obs, o);  /* generated from mission.encoder.layout(scenario), segment by segment */
     return o == MODN_OBS_SIZE ? 0 : -2;
-}
-
-/* Energy of one step (mission/env.py step_energy) */
-static double step_cost(int x, int y, int nx, int ny, int a)
-{
-    int at_base = (x == MODN_GRID - 1) && (y == MODN_GRID - 1);
-    double hover = at_base ? 0.0 : MODN_P_HOVER;
-    if (a < 8) {
-        int axes = MODN_CLIP_FLOWN ? absi(nx - x) + absi(ny - y) : absi(DX[a]) + absi(DY[a]);
-        return axes == 2 ? MODN_DIAGONAL_COST : (axes == 1 ? MODN_STRAIGHT_COST : hover);
-    }
-    return a == 9 ? MODN_EXECUTE_COST : hover;
 }
 
 int modn_shield(int drone, const struct modn_state *s, int action)
 {
-    int x, y, a, nx, ny, home;
-    double left, need;
+    int cell, i;
     if (s == 0 || drone < 0 || drone >= MODN_N_DRONES || action < 0 || action >= MODN_N_ACTIONS)
         return -1;
     if (!state_ok(s))
         return -2;
-    x = s->drone_xy[drone][0];
-    y = s->drone_xy[drone][1];
-    a = action;
-    if (a < 8) {  /* clip at the grid edge as the grid world flies it (mission.safety.clip_to_grid) */
-        int fx = clampi(x + DX[a], 0, MODN_GRID - 1) - x, fy = clampi(y + DY[a], 0, MODN_GRID - 1) - y;
-        a = MOVE_FOR[fx + 1][fy + 1];
-    }
-    nx = clampi(x + DX[a], 0, MODN_GRID - 1);
-    ny = clampi(y + DY[a], 0, MODN_GRID - 1);
-    home = MODN_HOME_ACTION[x * MODN_GRID + y];
-    left = s->battery[drone] - step_cost(x, y, nx, ny, a);
-    need = MODN_RETURN_ENERGY[nx * MODN_GRID + ny] + MODN_SHIELD_MARGIN;
-    return (a == home || left >= need) ? a : home;
+    /* the action clipped at the grid edge (mission.safety.clip_to_grid), and the least
+     * float32 battery that keeps the return reserve after it (-FLT_MAX for the home move) */
+    cell = s->drone_xy[drone][0] * MODN_GRID + s->drone_xy[drone][1];
+    i = cell * MODN_N_ACTIONS + action;
+    return s->battery[drone] >= MODN_SHIELD_MIN_BATTERY[i] ? MODN_SHIELD_ACTION[i] : MODN_HOME_ACTION[cell];
 }
 
 int modn_decide(int drone, const struct modn_state *s)
