@@ -79,6 +79,28 @@ def step_energy(s: EnergyRates, pos: np.ndarray, new_pos: np.ndarray, actions: n
     return np.where(is_move, move, np.where(actions == Action.EXECUTE, execute_energy(s), hover))
 
 
+def airborne_step_energy(s: EnergyRates, pos: np.ndarray, new_pos: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """What a real drone in the air draws for one step, in units: :func:`step_energy`, except
+    that a hover at the base costs P_H too. The grid parks a drone hovering at the base for free;
+    a vehicle hovers there at altitude until it lands. The in-flight reserve (onboard/reserve.py)
+    compares the battery it measures with this, not with the grid's free parking."""
+    e = step_energy(s, pos, new_pos, actions)
+    at_base = (pos[..., 0] == s.grid_size - 1) & (pos[..., 1] == s.grid_size - 1)
+    stays = np.all(np.asarray(new_pos) == np.asarray(pos), axis=-1)
+    return np.where(at_base & stays & (np.asarray(actions) != Action.EXECUTE), s.p_hover, e)
+
+
+def max_rate(s: EnergyRates) -> float:
+    """The most any one step can cost (units per step): the bound on energy drawn in an interval
+    whose actions are not known yet."""
+    return max(s.p_hover, s.p_forward, straight_move_energy(s), execute_energy(s))
+
+
+def min_move_energy(s: EnergyRates) -> float:
+    """The cheapest single move: a flight home of return energy B_R takes at most B_R / this steps."""
+    return min(straight_move_energy(s), diagonal_move_energy(s))
+
+
 # --------------------------------------------------------------- the flight home
 #: order in which equally cheap homeward moves are preferred: diagonals first.
 HOME_PREFERENCE = DIAGONAL_MOVES + STRAIGHT_MOVES

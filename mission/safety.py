@@ -35,13 +35,29 @@ def in_grid_mask(s: "Scenario", pos: np.ndarray) -> np.ndarray:
     return np.all((nxt >= 0) & (nxt < s.grid_size), axis=-1)
 
 
+def reserve_need(s: "Scenario", cells: np.ndarray, margin: float, ratio=1.0, late=0.0) -> np.ndarray:
+    """Energy a drone must still hold at ``cells`` (flat indices) to get home and land:
+    ``ratio * ((1 + late) * B_R(cell) + margin)``.
+
+    ``ratio`` >= 1 is an upper bound on how much faster than modelled the pack drains
+    (onboard/reserve.py; 1 = the model is exact); ``late`` is the share of the flight home that
+    may be spent hovering while decisions wait (one hover step per move home at most costs
+    ``p_hover / min_move_energy`` of B_R). Both broadcast against ``cells``.
+    """
+    ratio, late = np.asarray(ratio, float), np.asarray(late, float)
+    return ratio * ((1.0 + late) * s.return_energy_table[cells] + margin)
+
+
 def action_mask(s: "Scenario", pos: np.ndarray, battery: np.ndarray, reserve: bool = False,
-                margin: float = 0.0) -> np.ndarray:
+                margin: float = 0.0, ratio=1.0, late=0.0) -> np.ndarray:
     """Allowed actions, shaped (…, 10), for drones at ``pos`` (…, 2) with ``battery`` (…).
 
     With ``reserve``, an action is allowed only if afterwards the battery still covers
-    the return energy from the drone's new cell plus ``margin``. The cheapest homeward
-    move (or HOVER at the base) is always allowed, so a mask is never empty.
+    :func:`reserve_need` at the drone's new cell: the return energy plus ``margin``, scaled
+    by the drain ``ratio`` (…) and the waiting share ``late`` (…). The action's own cost is
+    scaled by ``ratio`` too (it drains the same pack). The cheapest homeward move (or HOVER at
+    the base) is always allowed, so a mask is never empty. Why that brings a drone home while
+    ``ratio`` bounds the real drain: docs/onboard.md, "The adaptive reserve".
     """
     mask = in_grid_mask(s, pos)
     n = s.grid_size
@@ -49,9 +65,10 @@ def action_mask(s: "Scenario", pos: np.ndarray, battery: np.ndarray, reserve: bo
         actions = np.broadcast_to(np.arange(N_ACTIONS), mask.shape)
         p = np.broadcast_to(pos[..., None, :], mask.shape + (2,))
         nxt = np.clip(p + DISPLACEMENT[actions], 0, n - 1)
-        cost = step_energy(s, p, nxt, actions)
+        r = np.asarray(ratio, float)[..., None]
+        cost = step_energy(s, p, nxt, actions) * r
         left = battery[..., None] - cost
-        need = s.return_energy_table[nxt[..., 0] * n + nxt[..., 1]] + margin
+        need = reserve_need(s, nxt[..., 0] * n + nxt[..., 1], margin, r, np.asarray(late, float)[..., None])
         mask &= left >= need
         home = s.home_actions[pos[..., 0] * n + pos[..., 1]]
         np.put_along_axis(mask, home[..., None], True, axis=-1)

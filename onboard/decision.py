@@ -31,9 +31,12 @@ def decide(rt, shield: Shield, s: Scenario, drone: int, state: WorldState) -> De
     if q.shape != (10,) or not np.all(np.isfinite(q)):
         return Decision(q, None, HOLD_ACTION, None, "non-finite")
     chosen = int(q.argmax())
-    executed, verdict = shield.filter(state.pos[drone], state.battery[drone], chosen)
+    # the reserve the shield keeps is the adaptive one the world model learned (onboard/reserve.py)
+    executed, verdict = shield.filter(state.pos[drone], state.battery[drone], chosen,
+                                      state.drain_ratio, state.late, state.extra_steps)
     at_base = tuple(state.pos[drone]) == s.base_xy
-    if at_base and executed == Action.HOVER and state.battery[drone] - s.p_hover < shield.margin:
+    if at_base and executed == Action.HOVER and shield.must_park(state.battery[drone], state.drain_ratio,
+                                                                 state.extra_steps):
         # the grid parks a hovering drone at the base for free; a real one hovers at altitude and
         # drains p_hover per step, so once another step would eat into its reserve it lands
         return Decision(q, chosen, PARK_ACTION, verdict, "park")

@@ -25,6 +25,7 @@ from mission.geo import ned_in_grid, ned_to_cell
 from mission.grid import MOVE_FOR
 
 from .link import Link
+from .reserve import ReserveEstimator
 
 
 #: ages are compared with this much slack, so a replay from a tlog (its microsecond stamps,
@@ -46,6 +47,11 @@ class WorldState:
     last_action: np.ndarray  # (K,) int64
     ages: np.ndarray         # (K,) simulated seconds since the oldest of position / battery
     problem: str | None      # None when the state is fit to decide on
+    # the own drone's adaptive reserve (onboard/reserve.py): drain ratio bound, waiting share of
+    # the flight home, and the extra hover steps one late decision may cost
+    drain_ratio: float = 1.0
+    late: float = 0.0
+    extra_steps: float = 0.0
 
     @property
     def ok(self) -> bool:
@@ -58,7 +64,9 @@ class WorldState:
     def to_log(self) -> dict:
         return {"pos": self.pos.tolist(), "battery": np.round(self.battery, 3).tolist(),
                 "remaining": self.remaining.tolist(), "last_action": self.last_action.tolist(),
-                "age_s": [None if not math.isfinite(a) else round(float(a), 3) for a in self.ages]}
+                "age_s": [None if not math.isfinite(a) else round(float(a), 3) for a in self.ages],
+                "drain_ratio": round(self.drain_ratio, 4), "late": round(self.late, 4),
+                "extra_steps": round(self.extra_steps, 3)}
 
 
 class WorldModel:
@@ -74,6 +82,8 @@ class WorldModel:
         self._prev_remaining: np.ndarray | None = None
         self._own_last = int(Action.HOVER)
         self.last_action = np.full(K, int(Action.HOVER), np.int64)
+        self.reserve = ReserveEstimator(scenario)
+        self._own_battery_age = math.inf
 
     def tasks(self, link: Link) -> tuple[np.ndarray, np.ndarray]:
         """Task cells (n_tasks, 2) and remaining lengths from the board; BundleMismatch if they cannot fit."""
@@ -114,7 +124,10 @@ class WorldModel:
         if problem is None:
             problem = self._problem(heard, p_age, b_age, ned_in_grid(s, north, east))
         last = self._infer_last(pos, task_xy, remaining) if problem is None else self.last_action.copy()
-        return WorldState(now, task_xy, remaining, pos, battery, last, ages, problem)
+        k = self.drone
+        self._own_battery_age = float(b_age[k])
+        ratio, late, extra = self.reserve.bound(now, float(battery[k]), float(b_age[k]))
+        return WorldState(now, task_xy, remaining, pos, battery, last, ages, problem, ratio, late, extra)
 
     def _problem(self, heard, p_age, b_age, inside) -> str | None:
         for k in range(self.s.n_drones):
@@ -150,3 +163,5 @@ class WorldModel:
             self.last_action = state.last_action.copy()
         self._own_last = int(executed)
         self.last_action[self.drone] = int(executed)
+        k = self.drone
+        self.reserve.commit(state.t, state.pos[k], int(executed), float(state.battery[k]), self._own_battery_age)

@@ -1,0 +1,173 @@
+"""The adaptive in-flight reserve (docs/onboard.md, "The adaptive reserve").
+
+The shield keeps every drone able to get home under the energy model. A real pack may drain
+faster than the model says (a cold or aged battery, a heavier airframe, wind: `--faults
+drain=F` in simulation). This module learns, from the flight so far, an upper bound r on
+
+    real energy drawn / energy the model predicts for the actions flown,
+
+and the shield keeps the return reserve for r instead of 1: ``r * ((1 + late) * B_R + margin)``
+(``mission.safety.reserve_need``). It also learns how much time decisions lose (a decision that
+waits for telemetry or a starved process leaves the drone hovering), as ``late``: the share of
+the flight home that may go to hovering while decisions wait.
+
+The bound, per drone, at a decision at simulated time t:
+
+* measured D: energy used since the first decision, from two battery readings (BATTERY_STATUS
+  ``energy_consumed``, 100 J steps);
+* predicted Q: the model's energy (``mission.energy.airborne_step_energy``: a hover at the base
+  costs P_H in the air) of each action executed since, each taking one step, plus P_H for the
+  time decisions ran late (intervals longer than a step) — less ``max_rate`` per step of the
+  reading's age (the reading is older than the decision, so the pack may not have drawn all of
+  Q yet: a smaller Q gives a larger, safer r);
+* r = max(1, (D + E + r0 Q0) / (Q + Q0)): E is the measurement's error budget (two readings'
+  resolution and a share of a step's energy for the vehicle's timing), r0 Q0 a prudent prior
+ (r0 = 1.25 while fewer than two hover steps of energy have been flown) that dominates only while little has been flown.
+
+If the real drain is a constant factor r_true and the readings err by at most E, then D <= r_true
+Q_true + E with Q_true >= Q, so r >= r_true once Q0 is outweighed; the prior covers the first
+steps. Everything is computed from the world states the decisions were taken on and the
+actions executed, which the tlog holds: ``ground/replay.py`` rebuilds r decision by decision.
+
+``ratio_bound_exact`` is the same bound for the pure simulation (MissionEnv, where the measured
+energy is the model's by construction), so `modn fly`'s simulation vetoes as the fleet does.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mission import Scenario
+from mission.energy import airborne_step_energy, max_rate, min_move_energy
+from mission.safety import clip_to_grid
+from mission.grid import DISPLACEMENT, IS_MOVE
+
+#: before the flight has shown anything, assume the pack may drain this much faster than modelled
+PRIOR_RATIO = 1.25
+#: the prior fills in for the energy not yet observed, up to this many hover steps of it: after two
+#: steps of flight the bound is the data's alone
+PRIOR_STEPS = 2.0
+#: the readings' timing error, as a share of one step at the largest rate (the vehicle starts and
+#: ends each action a little after the decision; a capture's payload switches on a command later)
+TIMING_STEPS = 0.05
+#: prior for the hover time decisions lose: this many steps of waiting over PRIOR_LATE_N steps
+PRIOR_LATE_STEPS = 0.1
+PRIOR_LATE_N = 10.0
+#: BATTERY_STATUS.energy_consumed is rounded to 100 J (hJ): a difference of two readings errs by < 100 J
+RESOLUTION_J = 100.0
+#: actions whose timing is followed exactly; older ones have surely ended before any usable reading
+WINDOW = 8
+
+
+def error_budget(s: Scenario) -> float:
+    """E in units: the 100 J resolution of a difference of two readings and TIMING_STEPS of a step
+    at the largest rate."""
+    return RESOLUTION_J / s.joules_per_unit + TIMING_STEPS * max_rate(s)
+
+
+def ratio_bound(s: Scenario, measured, predicted):
+    """r = max(1, (D + E + r0 (Q0 - Q)+) / max(Q, Q0)) for measured D and predicted Q (units,
+    broadcast): the data's (D + E) / Q once Q0 = PRIOR_STEPS hover steps have been flown; before
+    that the prior ratio r0 stands in for the energy not yet seen."""
+    q0 = PRIOR_STEPS * s.p_hover
+    d, q = np.asarray(measured, float), np.maximum(np.asarray(predicted, float), 0.0)
+    return np.maximum(1.0, (d + error_budget(s) + PRIOR_RATIO * np.maximum(q0 - q, 0.0)) / np.maximum(q, q0))
+
+
+def ratio_bound_exact(s: Scenario, used):
+    """The bound when the measured energy is the model's (the pure simulation): D = Q = used."""
+    return ratio_bound(s, used, used)
+
+
+def late_share(s: Scenario, hover_steps_per_step) -> np.ndarray:
+    """Hover steps lost per step -> share of B_R: a flight home of B_R takes at most B_R / e_min moves."""
+    return np.asarray(hover_steps_per_step, float) * s.p_hover / min_move_energy(s)
+
+
+def late_share_exact(s: Scenario, steps) -> np.ndarray:
+    """The waiting share when every decision is on time (the pure simulation): the prior alone."""
+    return late_share(s, PRIOR_LATE_STEPS / (np.asarray(steps, float) + PRIOR_LATE_N))
+
+
+class ReserveEstimator:
+    """One drone's drain ratio and decision lateness, updated at every decision it commits.
+
+    Each committed action i starts at its decision t_i and is taken to last one step (or until
+    the next decision, if that comes sooner); between its end and the next decision the drone
+    hovers. A reading taken at t_b has seen the energy of every action that ended by t_b and, of
+    one under way, at least its elapsed share at the action's lowest rate: that is Q.
+    """
+
+    def __init__(self, scenario: Scenario):
+        s = self.s = scenario
+        self.dt = s.step_seconds
+        self.low_move = min(s.p_forward, s.p_hover)  # a straight move flies, then hovers
+        self.t0: float | None = None      # time of the first decision
+        self.used0 = 0.0                  # energy used at that decision's reading, plus the hover until it
+        self.settled = 0.0                # model energy of the actions older than the window
+        self.recent: list[tuple] = []  # (start t, model energy, lowest rate, highest rate) per action
+        self.steps = 0                    # actions committed
+        self.overrun = 0.0                # steps lost between decisions (intervals beyond one step)
+        self.max_overrun = 0.0
+        self.ratio, self.late, self.extra = PRIOR_RATIO, float(late_share_exact(scenario, 0)), 0.0
+
+    def predicted_by(self, t_b: float, now: float) -> float:
+        """Q: the model energy surely drawn by ``t_b`` since the first decision (units)."""
+        q = self.settled
+        ends = [a[0] for a in self.recent[1:]] + [now]
+        for (start, energy, low, high), nxt in zip(self.recent, ends):
+            q += self._drawn(start, energy, low, high, nxt, t_b)
+        return q
+
+    def _drawn(self, start: float, energy: float, low: float, high: float, nxt: float, t_b: float) -> float:
+        """Energy surely drawn by ``t_b`` of an action decided at ``start`` and followed by the next
+        decision at ``nxt``: within the action at least the larger of its elapsed share at its lowest
+        rate and its whole energy less the part not flown at its highest; then hover until ``nxt``."""
+        end = min(start + self.dt, nxt)
+        f = min(max((min(t_b, end) - start) / self.dt, 0.0), 1.0)
+        q = max(f * low, energy - (1.0 - f) * high) if f > 0 else 0.0
+        return q + self.s.p_hover * max(0.0, min(t_b, nxt) - (start + self.dt)) / self.dt
+
+    def bound(self, t: float, battery: float, age: float) -> tuple[float, float, float]:
+        """(ratio, late share, extra hover steps) for a decision at ``t`` on a battery reading
+        ``battery`` (units) ``age`` seconds old."""
+        s = self.s
+        if self.t0 is None or not (math.isfinite(age) and math.isfinite(battery)):
+            return self.ratio, self.late, self.extra
+        q = self.predicted_by(t - age, t)
+        d = (s.battery - battery) - self.used0
+        self.ratio = float(ratio_bound(s, d, q))
+        rate = (self.overrun + PRIOR_LATE_STEPS) / (self.steps + PRIOR_LATE_N)
+        self.late = float(late_share(s, rate))
+        self.extra = min(self.max_overrun, 2.0)
+        return self.ratio, self.late, self.extra
+
+    def commit(self, t: float, pos: np.ndarray, executed: int, battery: float, age: float) -> None:
+        """The own drone executed ``executed`` at cell ``pos`` after deciding at ``t``."""
+        s = self.s
+        if self.t0 is None:
+            if not (math.isfinite(age) and math.isfinite(battery)):
+                return  # no reading yet: the baseline waits for one
+            self.t0 = t
+            # the reading is ``age`` old: the drone hovered (waiting for the start) since it
+            self.used0 = (s.battery - battery) + s.p_hover * age / self.dt
+        else:
+            over = max(0.0, (t - self.recent[-1][0]) / self.dt - 1.0)
+            self.overrun += over
+            self.max_overrun = max(self.max_overrun, over)
+        pos = np.asarray(pos, np.int64)
+        a = clip_to_grid(s, pos, np.int64(executed))
+        nxt = np.clip(pos + DISPLACEMENT[a], 0, s.grid_size - 1)
+        energy = float(airborne_step_energy(s, pos, nxt, a))
+        moves = bool(IS_MOVE[a]) and bool(np.any(nxt != pos))
+        low = self.low_move if moves else s.p_hover
+        high = max(s.p_forward, s.p_hover) if moves else energy  # hover and execute draw evenly
+        self.recent.append((float(t), energy, low, high))
+        if len(self.recent) > WINDOW:  # ended long before any reading that is fresh enough to use
+            old = self.recent.pop(0)
+            self.settled += self._drawn(*old, self.recent[0][0], math.inf)
+        self.steps += 1
+
+    def to_log(self) -> dict:
+        return {"drain_ratio": round(self.ratio, 4), "late": round(self.late, 4), "extra_steps": round(self.extra, 3)}
