@@ -49,3 +49,43 @@ def untrained_bundle(tmp_path_factory):
         return made[key]
 
     return get
+
+
+# ---------------------------------------------------------------------------- the two test tiers
+# `pytest -q` runs everything (CI, the README); `pytest -q -m "not slow"` is the inner loop
+# (docs/architecture.md, "Tests"). Both run on two xdist workers (pyproject.toml); tests that
+# must not run beside each other, or that share an expensive session fixture, are kept on one
+# worker by an xdist group, so a fixture is built once and no two Ray clusters start at once.
+
+#: session fixtures costly enough that every test using one belongs on one worker
+_GROUP_BY_FIXTURE = {"trained_bundle": "trained-bundle"}
+#: test files that start a local Ray cluster (its ports are fixed by Ray)
+_RAY_FILES = {"test_distributed.py", "test_two_hosts.py"}
+#: an unmarked test slower than this is named at the end of the run: mark it slow, or make it cheaper
+SLOW_S = 5.0
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        group = next((g for f, g in _GROUP_BY_FIXTURE.items() if f in getattr(item, "fixturenames", ())), None)
+        if item.path.name in _RAY_FILES:
+            group = "ray"
+        if group is not None:
+            item.add_marker(pytest.mark.xdist_group(group))
+
+
+_unmarked_slow: list[tuple[float, str]] = []
+
+
+def pytest_runtest_logreport(report):
+    """Runs where the results are gathered (the xdist controller too), so it sees every worker's tests."""
+    if report.when in ("setup", "call") and report.passed and report.duration > SLOW_S \
+            and "slow" not in report.keywords:
+        _unmarked_slow.append((report.duration, f"{report.nodeid} ({report.when})"))
+
+
+def pytest_terminal_summary(terminalreporter):
+    if _unmarked_slow:
+        terminalreporter.section(f"tests over {SLOW_S:g} s without @pytest.mark.slow (the quick tier)")
+        for duration, name in sorted(_unmarked_slow, reverse=True):
+            terminalreporter.line(f"{duration:6.1f} s  {name}")

@@ -50,6 +50,7 @@ def _missions_of(vec):
     return Missions(np.concatenate([e.task_xy for e in envs]), np.concatenate([e.task_len for e in envs]))
 
 
+@pytest.mark.slow
 def test_train_and_table_run_on_a_tiny_budget(tmp_path, monkeypatch, capsys):
     out = tmp_path / "peers.jsonl"
     args = ["train", "--scenario", "paper-fixed", "--budget", "1", "--seeds", "1", "--trainers", "ppo",

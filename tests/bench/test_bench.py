@@ -65,6 +65,7 @@ def test_onboard_budgets_hold_with_wide_margins(bundle):
     assert decision_s <= 0.01 * s.step_seconds
 
 
+@pytest.mark.slow
 def test_cli_bench_on_a_bundle_writes_json_markdown_and_png(bundle, tmp_path, capsys):
     out = tmp_path / "report"
     assert main(["bench", "--bundle", str(bundle), "--repeats", "100", "--cold-runs", "1", "--json",
@@ -82,6 +83,7 @@ def test_cli_bench_on_a_bundle_writes_json_markdown_and_png(bundle, tmp_path, ca
     assert "standing draw" in markdown(r)
 
 
+@pytest.mark.slow
 def test_cli_bench_defaults_to_an_untrained_bundle(capsys):
     assert main(["bench", "--scenario", "tiny", "--repeats", "50", "--cold-runs", "1"]) == 0
     text = capsys.readouterr().out

@@ -64,6 +64,7 @@ def test_missing_tools_are_named(monkeypatch):
         require_tools()
 
 
+@pytest.mark.slow
 def test_bench_json_has_the_c_runtime_and_the_mcu_section(paper, capsys):
     assert main(["bench", "--bundle", str(paper), "--json", "--repeats", "40", "--cold-runs", "1",
                  "--mcu-states", "20", "--profile", "raspberry-pi-5"]) == 0

@@ -89,6 +89,7 @@ def test_ten_second_blackout_holds_then_returns(tmp_path, trained_bundle):
         assert "heartbeat" in next(x for x in phases if x["phase"] == "failsafe")["reason"]
 
 
+@pytest.mark.slow
 def test_cli_smoke_json(tmp_path, low_battery_bundle):
     p = subprocess.run([sys.executable, "-m", "modn", "fly", "--bundle", str(low_battery_bundle), "--max-steps", "3",
                         "--speed", "20", "--sign", "--logs", str(tmp_path), "--json"], capture_output=True, text=True, timeout=120)

@@ -76,6 +76,7 @@ class _Gcs:
         self.sock.close()
 
 
+@pytest.mark.slow
 def test_tcp_flight_tlogs_replay_and_the_ground_station(tmp_path, low_battery_bundle):
     gcs = _Gcs()
     try:
@@ -188,6 +189,7 @@ def test_a_silent_fleet_network_keeps_the_last_peer_state_and_the_shield_decides
         assert decided_after and not any(r["reason"].startswith("hold") for r in decided_after)  # it kept deciding
 
 
+@pytest.mark.slow
 def test_the_one_radio_network_still_flies(tmp_path, low_battery_bundle):
     """--link radio: every companion on the fleet's one network with the task board (--connect)."""
     p = _modn("fly", "--bundle", str(low_battery_bundle), "--link", "radio", "--max-steps", "3", "--speed", "20",

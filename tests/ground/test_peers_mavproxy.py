@@ -21,6 +21,7 @@ from pymavlink import mavutil  # noqa: E402
 from wire.address import free_udp_port  # noqa: E402
 
 
+@pytest.mark.slow
 def test_mavproxy_sees_the_vehicles_and_the_companions(tmp_path, low_battery_bundle):
     port = free_udp_port()
     mavproxy = Path(sys.executable).with_name("mavproxy.py")

@@ -39,6 +39,7 @@ def _heard(conn, seconds: float) -> list:
 
 
 @pytest.mark.parametrize("kind", ["--serial", "--tcp"])
+@pytest.mark.slow
 def test_each_vehicle_on_its_own_endpoint_sends_only_its_own_stock_messages(tmp_path, kind):
     p, start = _start(tmp_path, kind)
     try:

@@ -111,6 +111,7 @@ _values = st.one_of(st.none(), st.booleans(), st.integers(-10**12, 10**12), st.f
 @given(st.dictionaries(st.sampled_from(sorted(presets.get("paper-fixed").to_dict()) + ["bogus"]), _values, max_size=6),
        st.dictionaries(st.sampled_from(["mass_kg", "rotor_diameter_m", "n_rotors", "pitch_rad", "efficiency",
                                         "air_density", "x"]), _values, max_size=3))
+@pytest.mark.slow
 def test_random_scenario_dicts_are_a_valid_scenario_or_an_input_error(changes, airframe):
     d = presets.get("paper-fixed").to_dict()
     d.update(changes)

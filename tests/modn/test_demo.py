@@ -15,6 +15,7 @@ def test_demo_trains_exports_and_flies_the_tiny_scenario(tmp_path):
     assert "passed = True" in p.stdout and "COMPLETED, 2/2 drones home, 0 reserve violations" in p.stdout
 
 
+@pytest.mark.slow
 def test_demo_refuses_an_existing_output_folder(tmp_path):
     p = subprocess.run([sys.executable, "-m", "modn", "demo", "--out", str(tmp_path)], capture_output=True, text=True,
                        timeout=60)

@@ -47,6 +47,7 @@ def test_argparse_errors_are_one_line_too():
     _one_line_refusal(modn("scenario", "--bogus"), "--bogus")
 
 
+@pytest.mark.slow
 def test_train_out_naming_a_file_is_refused_before_any_work(tmp_path):
     f = tmp_path / "afile"
     f.write_text("keep me")

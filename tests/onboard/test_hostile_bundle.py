@@ -228,6 +228,7 @@ _SECTIONS = ["scenario", "encoder", "actions", "network", "files", "arrays", "on
 @settings(max_examples=300, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(st.lists(st.tuples(st.sampled_from(_SECTIONS), st.one_of(st.none(), st.text(max_size=12)), _json), max_size=4))
+@pytest.mark.slow
 def test_random_manifests_load_or_are_refused_cleanly(source, tmp_path_factory, edits):
     """Random values dropped into random places of a real manifest: a runtime or an InputError."""
     b = tmp_path_factory.mktemp("fz") / "b"

@@ -3,6 +3,7 @@ keeps any policy (random weights, adversarial actions) able to get home, over ra
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings, strategies as st
 
 from mission import Action, MissionEnv, Scenario, presets
@@ -57,6 +58,7 @@ def test_any_policy_keeps_the_reserve_and_gets_home(s, seed, margin):
 
 @settings(max_examples=12, deadline=None)
 @given(st.integers(0, 2**31 - 1), st.sampled_from(["tiny", "paper-fixed", "density-6"]))
+@pytest.mark.slow
 def test_random_weight_networks_stay_above_reserve(seed, name):
     """A policy from random weights (the bundle's layer layout, numpy) flown through the shield
     from random start batteries: no drone ever dips under its return reserve."""

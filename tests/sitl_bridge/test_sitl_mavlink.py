@@ -51,6 +51,7 @@ def ack(conn, sysid, command, timeout=PATIENCE):
     return recv(conn, "COMMAND_ACK", sysid, timeout, cond=lambda m: m.command == command).result
 
 
+@pytest.mark.slow
 def test_plain_pymavlink_client_sees_every_vehicle_and_flies_one():
     port = free_udp_port()
     gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=GCS_SYSTEM,
@@ -212,6 +213,7 @@ def test_companion_link_failsafe_loiter_then_rtl_over_the_network():
         assert pilot.wait(lambda: fleet.vehicles[0].landed, 10) and fleet.vehicles[0].cell == S.base_xy
 
 
+@pytest.mark.slow
 def test_battery_failsafe_and_faster_drain_fault_over_the_network():
     speed = 30.0
     config = VehicleConfig(link_timeout_s=600)  # this test is about the battery, not the link

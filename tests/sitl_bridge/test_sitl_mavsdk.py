@@ -34,6 +34,7 @@ def wait(cond, timeout):
     return cond()
 
 
+@pytest.mark.slow
 def test_mavsdk_accepts_the_fleet_and_flies_a_vehicle(tmp_path):
     from wire.address import free_udp_port
 

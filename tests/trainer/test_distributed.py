@@ -61,6 +61,7 @@ def one_worker(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_two_workers_give_the_eval_json_of_one(one_worker, tmp_path):
     out = tmp_path / "study"
     r = modn(*SWEEP, *STEPS, "--workers", "2", "--out", str(out))
@@ -76,6 +77,7 @@ def test_two_workers_give_the_eval_json_of_one(one_worker, tmp_path):
     assert len(json.loads((out / "results.json").read_text())["rows"]) == 2
 
 
+@pytest.mark.slow
 def test_a_killed_worker_is_retried_and_the_study_completes(one_worker, tmp_path):
     out = tmp_path / "study"
     proc = subprocess.Popen([sys.executable, "-m", "modn", *SWEEP, *STEPS, "--workers", "2", "--out", str(out)],
@@ -100,6 +102,7 @@ def test_a_killed_worker_is_retried_and_the_study_completes(one_worker, tmp_path
     assert len(json.loads((out / "results.json").read_text())["rows"]) == 2
 
 
+@pytest.mark.slow
 def test_rerunning_a_finished_study_trains_nothing(one_worker):
     before = {d: (d / "eval.json").stat().st_mtime_ns for d in run_dirs(one_worker)}
     r = modn(*SWEEP, *STEPS, "--workers", "2", "--out", str(one_worker))

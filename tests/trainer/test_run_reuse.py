@@ -32,6 +32,7 @@ def attempts_of(out: Path, lr: str) -> list[dict]:
     return [json.loads(line) for line in (run / "attempts.jsonl").read_text().splitlines()]
 
 
+@pytest.mark.slow
 def test_two_names_of_one_scenario_train_once(tmp_path):
     tiny = presets.get("tiny")
     study = Study("twins", "two names, one scenario",
@@ -56,6 +57,7 @@ def test_two_names_of_one_scenario_train_once(tmp_path):
     assert [(r["success"], r["steps"]) for r in again["rows"]] == [(r["success"], r["steps"]) for r in doc["rows"]]
 
 
+@pytest.mark.slow
 def test_a_run_of_another_scenario_is_refused_before_training(tmp_path):
     tiny = presets.get("tiny")
     run_study(Study("one", "one", (Variant("a", tiny),)), tmp_path, seeds=1, budget_s=None, eval_missions=5,
@@ -74,6 +76,7 @@ def second_study(tmp_path, capsys, lrs: str, steps: str) -> tuple[Path, Path, st
     return first, second, capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_reuse_copies_equal_runs_of_another_study_and_trains_the_rest(tmp_path, capsys):
     first, second, out = second_study(tmp_path, capsys, "0.001,0.003", "600")
     assert out.count("copied") == 1 and " 1/1 " in out  # one copied, one trained
@@ -82,6 +85,7 @@ def test_reuse_copies_equal_runs_of_another_study_and_trains_the_rest(tmp_path, 
     assert not any(a["event"] == "copied" for a in attempts_of(second, "0.003"))
 
 
+@pytest.mark.slow
 def test_reuse_needs_the_same_budget(tmp_path, capsys):
     _, _, out = second_study(tmp_path, capsys, "0.001", "700")
     assert "copied" not in out and " 1/1 " in out
@@ -111,6 +115,7 @@ def test_the_reward_study_trains_k10_and_n5_once():
     assert all(s.hyper.hidden == (64, 64) for s in specs)  # one profile (fast) across K and N
 
 
+@pytest.mark.slow
 def test_finished_only_gathers_what_finished_and_trains_nothing(tmp_path, capsys):
     out = tmp_path / "study"
     assert sweep(out, "0.001") == 0

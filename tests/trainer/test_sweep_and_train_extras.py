@@ -48,6 +48,7 @@ def test_a_grid_point_with_bad_hyperparameters_is_refused_before_training(tmp_pa
     assert exc.value.code == 2 and "gamma" in capsys.readouterr().err and not (tmp_path / "s").exists()
 
 
+@pytest.mark.slow
 def test_validation_by_transitions_resumes_on_the_same_schedule(tmp_path):
     h = dataclasses.replace(PROFILES["fast"], num_envs=4, batch_size=16, psi=2, buffer_size=2000, window=10,
                             eval_missions=8, final_eval_missions=8, eval_every_steps=200, checkpoint_every_s=1e9,

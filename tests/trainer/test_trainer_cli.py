@@ -11,6 +11,7 @@ FAST = ["--no-progress", "--num-envs", "4", "--batch-size", "16", "--psi", "2", 
         "--eval-missions", "8", "--final-eval-missions", "8", "--window", "5"]
 
 
+@pytest.mark.slow
 def test_train_evaluate_plot_smoke(tmp_path, capsys):
     run = tmp_path / "run"
     assert main(["train", "--scenario", "tiny", "--reward", "shared", "--episodes", "10", "--out", str(run), *FAST]) == 0

@@ -85,6 +85,7 @@ def clockless(doc):
     return doc
 
 
+@pytest.mark.slow
 def test_the_two_machine_recipe_runs_a_study_on_both_hosts(two_hosts, tmp_path):
     study = two_hosts / "study" / "out"
     r = sh("ip", "netns", "exec", A, sys.executable, "-m", "modn", *SWEEP, "--address", f"{IP_A}:6379",
