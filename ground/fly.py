@@ -120,7 +120,10 @@ def _plan(bundle: str, cfg: FlySettings, scenario: Scenario | None, missions: Mi
         raise InputError(f"--logs {logs}: is a file, not a folder")
     runtime = load_bundle(bundle, scenario=scenario)
     s = runtime.scenario
-    parse_faults(cfg.faults, s.n_drones)  # a bad spec fails here, before anything starts
+    try:
+        parse_faults(cfg.faults, s.n_drones)  # a bad spec fails here, before anything starts
+    except InputError as exc:
+        raise InputError(f"--faults: {str(exc).removeprefix('faults: ')}") from None
     if missions is None:
         missions = sample_missions(s, 1, cfg.seed)
     missions.check(s)

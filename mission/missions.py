@@ -13,6 +13,7 @@ import numpy as np
 
 from .errors import InputError
 from .scenario import Scenario
+from .textfile import read_text_file
 
 
 @dataclass(frozen=True)
@@ -68,12 +69,11 @@ class Missions:
 
 def read_mission_file(path) -> tuple[Scenario, Missions]:
     """A mission file (see :meth:`Missions.to_json`) -> its scenario and its one mission."""
+    text = read_text_file(path, "mission file")
     try:
-        with open(path) as f:
-            text = f.read()
-    except OSError as exc:
-        raise InputError(f"cannot read mission file {path}: {exc.strerror}") from None
-    return Missions.from_json(text)
+        return Missions.from_json(text)
+    except InputError as exc:  # name the file once, then what is wrong in it
+        raise InputError(f"mission file {path}: {str(exc).removeprefix('mission file ')}") from None
 
 
 def sample_missions(s: Scenario, count: int, rng: np.random.Generator | int | None) -> Missions:

@@ -14,6 +14,7 @@ from typing import Any
 
 from .errors import InputError
 from .scenario import Scenario
+from .textfile import read_text_file
 
 AUTHORS_CODE = {"battery": 1200.0, "p_hover": 2.0, "clip_energy": "full", "success_rule": "non-negative"}
 AUTHORS_SUFFIX = "@authors-code"
@@ -31,6 +32,10 @@ def _presets() -> dict[str, Scenario]:
         out[f"density-{k}"] = Scenario(name=f"density-{k}", grid_size=5, n_drones=k, n_tasks=k, random_lengths=True)
     for n, k in ((5, 10), (6, 15), (7, 20), (8, 26)):
         out[f"grid-{n}"] = Scenario(name=f"grid-{n}", grid_size=n, n_drones=k, n_tasks=k, random_lengths=True)
+    # the hard cases of the energy model one flag away (docs/energy.md): batteries as tight as the planner's
+    # mission (paper-fixed; grid-8 seed 0) still allows with the exact model and the shield's landing reserve
+    out["paper-fixed-tight"] = out["paper-fixed"].replace(name="paper-fixed-tight", battery=102.0)
+    out["grid-8-tight"] = out["grid-8"].replace(name="grid-8-tight", battery=124.0)
     # a tiny world for smoke tests and the one-minute demo
     out["tiny"] = Scenario(name="tiny", grid_size=3, n_drones=2, n_tasks=2, task_cells=(0, 6), task_length=2)
     return out
@@ -50,11 +55,7 @@ def get(name: str, authors_code: bool = False) -> Scenario:
     if name in PRESETS:
         s = PRESETS[name]
     elif name.endswith(".json") or Path(name).is_file():
-        path = Path(name)
-        try:
-            text = path.read_text()
-        except OSError as exc:
-            raise InputError(f"cannot read scenario file {name}: {exc.strerror}") from None
+        text = read_text_file(name, "scenario file")
         try:
             s = Scenario.from_json(text)
         except InputError as exc:  # name the file once, then what is wrong in it

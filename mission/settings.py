@@ -91,7 +91,7 @@ def same_as(cls, name: str, default: Any = dataclasses.MISSING, **changes: Any):
 #: time acceleration: simulated seconds per wall second. One rule for every command and class
 #: that takes a speed (the fleet, its clocks, the companion's clock, `modn fly`).
 SPEED_RANGE = dict(low=0.0, high=1000.0, low_open=True, unit="x wall clock",
-                   why="the fleet's scheduler ticks at most 50 ms apart in wall time, so 1000x is 50 s of simulated time per tick")
+                   why="at 1000x one 50 ms tick of the fleet's scheduler is 50 simulated seconds")
 
 
 def speed_setting(default: float | None, doc: str = "simulated seconds per wall second", **spec: Any):

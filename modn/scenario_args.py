@@ -17,6 +17,9 @@ def add_scenario_args(p: argparse.ArgumentParser, default: str | None = "paper-f
 
 def scenario_from_args(args: argparse.Namespace):
     from mission import presets
+    from modn.flag_errors import for_flag
 
-    s = presets.get(args.scenario, authors_code=args.authors_code)
-    return presets.apply_overrides(s, args.overrides)
+    with for_flag("--scenario"):
+        s = presets.get(args.scenario, authors_code=args.authors_code)
+    with for_flag("--set"):
+        return presets.apply_overrides(s, args.overrides)

@@ -57,9 +57,12 @@ def add_arguments(p) -> None:
 def _profiles(texts: list[str]):
     from bench.power_profiles import PROFILES, parse_profile, profile_by_name
 
+    from modn.flag_errors import for_flag
+
     if not texts:
         return PROFILES
-    return tuple(parse_profile(t) if "=" in t else profile_by_name(t) for t in texts)
+    with for_flag("--profile"):
+        return tuple(parse_profile(t) if "=" in t else profile_by_name(t) for t in texts)
 
 
 def _check_drone(drone: int, s) -> None:

@@ -68,17 +68,19 @@ def run(args) -> int:
     from onboard.loop import Agent, AgentConfig
     from onboard.runtime import load_bundle
     from onboard.settings import CompanionRun
-    from wire.address import companion_port
+    from wire.address import LOOPBACK, companion_port
     from wire.signing import load_key
     from wire.tlog import TlogWriter
 
+    from modn.flag_errors import for_flag
     from modn.output_paths import check_output_file
 
     companion = from_args(CompanionRun, args)  # every flag's range, before anything is opened
     cfg = from_args(AgentConfig, args)
     check_output_file(args.log, "--log")
     check_output_file(args.tlog, "--tlog")
-    runtime = load_bundle(args.bundle, drone=args.drone)
+    with for_flag("--drone", when="drone "):  # the bundle's K bounds the index
+        runtime = load_bundle(args.bundle, drone=args.drone)
     s = runtime.scenario
     key = load_key(args.signing_key) if args.signing_key else None
     own_only = args.autopilot is not None
@@ -102,7 +104,7 @@ def run(args) -> int:
             link.close()
             raise
     else:
-        connect = args.connect or f"udpin:127.0.0.1:{companion_port(args.drone)}"
+        connect = args.connect if args.connect is not None else f"udpin:{LOOPBACK}:{companion_port(args.drone)}"
         link = Link(args.drone, s.n_drones, connect, signing_key=key, clock=clock, tlog=tlog)
     log = DecisionLog(args.log)
     agent = Agent(runtime, args.drone, link, log, cfg, fleet=fleet)

@@ -91,11 +91,11 @@ def parse_rates(items: list[str]) -> dict[int, float]:
     return rates
 
 
-def _bind(text: str) -> tuple[str, int]:
-    """--bind: the fleet's own socket, HOST:PORT (port 0 = any free port)."""
+def _bind(text: str, flag: str = "--bind") -> tuple[str, int]:
+    """--bind, --fleet-net: a socket the fleet binds, HOST:PORT (port 0 = any free port)."""
     from wire.address import Kind, parse_address
 
-    return parse_address(text, "--bind", kinds=(Kind.UDPIN,), bare=Kind.UDPIN, port_zero=True).hostport
+    return parse_address(text, flag, kinds=(Kind.UDPIN,), bare=Kind.UDPIN, port_zero=True).hostport
 
 
 def run(args) -> int:
@@ -107,6 +107,7 @@ def run(args) -> int:
 def _configure(args) -> dict:
     """Every flag, file and spec checked, before anything is opened (a bad one is exit 2)."""
     from mission.missions import read_mission_file
+    from modn.flag_errors import for_flag
     from modn.output_paths import check_output_file
     from sitl_bridge.faults import parse_faults
     from wire.signing import load_key
@@ -122,8 +123,9 @@ def _configure(args) -> dict:
     if each is None and not outs:
         outs = [(LOOPBACK, GCS_PORT)] + [(LOOPBACK, companion_port(k)) for k in range(scenario.n_drones)]
     # (with --serial/--tcp/--udp-each the fleet speaks only to the per-vehicle endpoints; --out ones get all, as a GCS)
-    fleet_net = _bind(args.fleet_net)
-    faults = parse_faults(args.faults, scenario.n_drones)  # a bad spec fails before anything starts
+    fleet_net = _bind(args.fleet_net, "--fleet-net")
+    with for_flag("--faults"):
+        faults = parse_faults(args.faults, scenario.n_drones)  # a bad spec fails before anything starts
     check_output_file(args.report, "--report")
     check_output_file(args.tlog, "--tlog")
     key = load_key(args.signing_key) if args.signing_key else None
