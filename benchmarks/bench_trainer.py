@@ -7,11 +7,17 @@
    process, interleaved in rounds, and the medians over rounds are compared.
    A third column runs K independent agents (own Adam, own backward each). Each of them
    runs in fp32 and under bf16 autocast (``--precision``), as ``modn train --precision``.
-2. ``quality``: wall-clock time until a greedy evaluation on held-out missions reaches a
+2. ``speed``: transitions per CPU second of whole training steps (acting, env, replay,
+   augmentation, gradient steps) of ``DQNTrainer`` in one or more source trees, side by side:
+   ``--tree /tmp/h5-base`` (a ``git worktree`` of an older commit) against the current tree,
+   the trees alternating in rounds, each round a fixed count of transitions after the replay
+   has filled, so the number is counted work over CPU time (load-independent up to cache effects).
+3. ``quality``: wall-clock time until a greedy evaluation on held-out missions reaches a
    target (``modn train --stop-success/--stop-steps``), per scenario, within a budget.
 
 Usage:
     .venv/bin/python benchmarks/bench_trainer.py throughput [--rounds 7] [--steps 30]
+    .venv/bin/python benchmarks/bench_trainer.py speed --tree /tmp/h5-base --tree . --scenario grid-8 --set reach_features=true
     .venv/bin/python benchmarks/bench_trainer.py quality --scenario paper-fixed --budget 120 --seeds 3
     .venv/bin/python benchmarks/bench_trainer.py quality --scenario paper-random --set reach_features=true --profile wide
 """
@@ -145,6 +151,50 @@ def throughput(args) -> dict:
     return {"benchmark": "throughput", "threads": args.threads, "rows": results}
 
 
+#: the child process of ``speed``: only APIs every tree since the stacked trainer has (DQNTrainer, PROFILES)
+_SPEED_CHILD = r"""
+import json, sys, time
+from mission import presets
+from trainer.dqn import DQNTrainer
+from trainer.hyper import PROFILES
+name, profile, count, sets = sys.argv[1], sys.argv[2], int(sys.argv[3]), json.loads(sys.argv[4])
+t = DQNTrainer(presets.apply_overrides(presets.get(name), sets), PROFILES[profile])
+while t.replay.size <= t.hyper.learning_starts:
+    t.step()
+n0, u0, c0 = t.transitions, t.updates, time.process_time()
+while t.transitions - n0 < count:
+    t.step()
+cpu = time.process_time() - c0
+print(json.dumps({"transitions": t.transitions - n0, "updates": t.updates - u0, "cpu_s": cpu}))
+"""
+
+
+def speed(args) -> dict:
+    import os
+    import subprocess
+    import sys
+
+    runs: dict[str, list[dict]] = {tree: [] for tree in args.tree}
+    for _ in range(args.rounds):
+        for tree in args.tree:  # alternate, so every tree sees the same machine
+            env = {**os.environ, "PYTHONPATH": os.path.abspath(tree)}
+            out = subprocess.run([sys.executable, "-c", _SPEED_CHILD, args.scenario, args.profile, str(args.count),
+                                  json.dumps(args.set)], env=env, cwd=os.path.abspath(tree), check=True,
+                                 capture_output=True, text=True, timeout=3600)
+            runs[tree].append(json.loads(out.stdout.strip().splitlines()[-1]))
+    rows = []
+    for tree, rs in runs.items():
+        rate = statistics.median(r["transitions"] / r["cpu_s"] for r in rs)
+        upd = statistics.median(r["updates"] / r["cpu_s"] for r in rs)
+        rows.append({"tree": tree, "transitions_per_cpu_s": rate, "updates_per_cpu_s": upd, "runs": rs})
+        print(f"{tree}: {rate:8.0f} transitions / CPU s, {upd:7.0f} gradient steps / CPU s "
+              f"(median of {len(rs)} rounds of {args.count} transitions)", flush=True)
+    if len(rows) > 1:
+        print(f"speed-up of {rows[-1]['tree']} over {rows[0]['tree']}: "
+              f"{rows[-1]['transitions_per_cpu_s'] / rows[0]['transitions_per_cpu_s']:.2f}x", flush=True)
+    return {"benchmark": "speed", "scenario": args.scenario, "set": args.set, "profile": args.profile, "rows": rows}
+
+
 def quality(args) -> dict:
     from mission import presets as P
     from trainer.hyper import PROFILES
@@ -193,6 +243,14 @@ def main() -> None:
     t.add_argument("--precision", nargs="+", choices=("fp32", "bf16"), default=["fp32", "bf16"],
                    help="arithmetic of the gradient steps (bf16 = autocast, as modn train --precision bf16)")
     t.add_argument("--json-out", default=None, help="also write the result to this JSON file")
+    v = sub.add_parser("speed", help="transitions per CPU second of whole training steps, tree against tree")
+    v.add_argument("--tree", action="append", required=True, help="source tree (repeat; the last is the new one)")
+    v.add_argument("--scenario", default="paper-fixed", help="scenario preset")
+    v.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="change one scenario field")
+    v.add_argument("--profile", default="fast", help="hyperparameter profile (trainer.hyper.PROFILES)")
+    v.add_argument("--count", type=int, default=4000, help="transitions per round after the replay has filled")
+    v.add_argument("--rounds", type=int, default=3, help="rounds per tree (median reported)")
+    v.add_argument("--json-out", default=None, help="also write the result to this JSON file")
     q = sub.add_parser("quality", help="wall-clock time to a greedy-evaluation target")
     q.add_argument("--scenario", default="paper-fixed", help="scenario preset")
     q.add_argument("--budget", type=float, default=120, help="seconds of training per seed")
@@ -211,7 +269,7 @@ def main() -> None:
     from modn.alloc import tune_malloc
     tuned = tune_malloc()  # as `modn train` runs (modn/alloc.py): large temporaries stay mapped
     print(f"malloc tuned: {tuned}", flush=True)
-    doc = throughput(args) if args.what == "throughput" else quality(args)
+    doc = {"throughput": throughput, "speed": speed, "quality": quality}[args.what](args)
     if getattr(args, "json_out", None):
         with open(args.json_out, "w") as f:
             json.dump(doc, f, indent=2)

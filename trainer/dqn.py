@@ -2,7 +2,7 @@
 
 One ``step()`` = one vectorised step of E parallel missions (epsilon-greedy per drone),
 the E transitions into the replay, then ``replay_ratio * E`` gradient steps (fractions
-carry over), each on an independent minibatch per drone, all K drones in one batched
+carry over), each on one minibatch of B replay rows (every drone its own action and reward in them), all K drones in one batched
 forward/backward. Optionally (``augment``) each sampled minibatch is also passed through
 two exact symmetries of the world (task slots shuffled, grid mirrored across its
 diagonal), both mapped by mission.encoder (docs/trainer.md, "Symmetry augmentation").
@@ -75,7 +75,7 @@ class DQNTrainer:
         self.target.load_state_dict(self.policy.state_dict())
         self.target.requires_grad_(False)
         # fused: one kernel for all parameters (3x faster than the default loop on CPU here)
-        self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=hyper.lr, fused=True)
+        self.optimizer = torch.optim.Adam(self.policy.optimizer_parameters(), lr=hyper.lr, fused=True)
         self.replay = Replay(hyper.buffer_size, obs, K)
         mode = hyper.augment if hyper.augment != "auto" else ("both" if scenario.task_cells is None else "off")
         self.augment_tasks, self.augment_mirror = mode in ("tasks", "both"), mode in ("mirror", "both")
@@ -117,7 +117,7 @@ class DQNTrainer:
         return keys.argmax(axis=2)
 
     def _task_permutation_columns(self, shape: tuple[int, int]) -> np.ndarray:
-        """Column indices (K, B, obs) that list the tasks of every sample in a random order.
+        """Column indices (*shape, obs) that list the tasks of every sample in a random order.
 
         Tasks are unordered, so a state with its task slots permuted is the same state:
         training on such copies teaches every network that invariance (data augmentation).
@@ -127,7 +127,8 @@ class DQNTrainer:
 
     def _mirror(self, obs: np.ndarray, next_obs: np.ndarray, actions: np.ndarray,
                 flip: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The transitions with the flagged samples (K, B) mirrored across the grid's main diagonal.
+        """The transitions with the flagged samples mirrored across the grid's main diagonal
+        (``flip`` shaped like the states' leading axes; actions (K, B) follow it by broadcasting).
 
         The mirror maps the grid onto itself with the base (N-1, N-1) fixed and every action's
         energy unchanged, so a mirrored transition is a real transition of the same scenario.
@@ -137,19 +138,21 @@ class DQNTrainer:
 
     def learn(self) -> float:
         h = self.hyper
+        # one block of B rows for all drones (trainer/replay.py): obs (B, obs), actions (K, B)
         obs, actions, rewards, next_obs, terminated = self.replay.sample(h.batch_size, self.rng)
         if self.augment_tasks:
-            cols = self._task_permutation_columns(obs.shape[:2])
-            obs = np.take_along_axis(obs, cols, axis=2)
-            next_obs = np.take_along_axis(next_obs, cols, axis=2)
+            cols = self._task_permutation_columns(obs.shape[:1])
+            obs = np.take_along_axis(obs, cols, axis=1)
+            next_obs = np.take_along_axis(next_obs, cols, axis=1)
         if self.augment_mirror:
-            obs, next_obs, actions = self._mirror(obs, next_obs, actions, self.rng.random(obs.shape[:2]) < 0.5)
+            obs, next_obs, actions = self._mirror(obs, next_obs, actions, self.rng.random(obs.shape[:1]) < 0.5)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=h.precision == "bf16"):
             y = double_dqn_target(self.policy, self.target, torch.from_numpy(rewards), torch.from_numpy(next_obs),
                                   torch.from_numpy(terminated), h.gamma)
             loss = td_loss(self.policy, torch.from_numpy(obs), torch.from_numpy(actions), y)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        self.policy.share_first_grad()
         if h.lr_half_life:
             for group in self.optimizer.param_groups:
                 group["lr"] = h.lr * 0.5 ** (self.transitions / h.lr_half_life)

@@ -26,21 +26,45 @@ class StackedQNet(nn.Module):
         sizes = (obs_size, *hidden, n_actions)
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
-        for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
+        for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:])):
             bound = 1 / math.sqrt(fan_in)  # nn.Linear's default init, per drone
-            self.weights.append(nn.Parameter(torch.empty(n_drones, fan_in, fan_out).uniform_(-bound, bound)))
+            w = torch.empty(n_drones, fan_in, fan_out).uniform_(-bound, bound)
+            if i == 0:
+                # the first layer's (K, in, out) weights live in (in, K, out) memory: a state shared by
+                # all drones then meets all K networks in one (B, in) x (in, K * out) matmul, 2.4x the
+                # arithmetic rate of K small batched ones at K = 26 (docs/trainer.md, "Throughput")
+                dense = w.permute(1, 0, 2).contiguous()
+                w = dense.permute(1, 0, 2)
+                # the same memory seen dense, for the optimiser: fused Adam is 2x slower on a strided tensor
+                # (set through __dict__: a registered second parameter would be trained and saved twice)
+                self.__dict__["_first_dense"] = nn.Parameter(dense)
+            self.weights.append(nn.Parameter(w))
             self.biases.append(nn.Parameter(torch.empty(n_drones, 1, fan_out).uniform_(-bound, bound)))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x (K, B, obs) or (B, obs) shared by all drones -> Q (K, B, n_actions)."""
-        if x.dim() == 2:
-            x = x.unsqueeze(0).expand(self.n_drones, -1, -1)
-        last = len(self.weights) - 1
-        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
-            x = torch.baddbmm(b, x, w)
-            if i < last:
-                x = torch.relu_(x)  # in place: baddbmm's backward needs its inputs, not its output
+        layers = list(zip(self.weights, self.biases))
+        w0, b0 = layers[0]
+        if x.dim() == 2:  # one state for every drone: the first layer of all K networks in one matmul
+            K, fan_in, fan_out = w0.shape
+            x = (x @ w0.transpose(0, 1).reshape(fan_in, K * fan_out)).view(-1, K, fan_out).transpose(0, 1) + b0
+        else:
+            x = torch.baddbmm(b0, x, w0)
+        for w, b in layers[1:]:
+            x = torch.baddbmm(b, torch.relu_(x), w)  # in place: the first layer's and baddbmm's backward need inputs only
         return x
+
+    def optimizer_parameters(self) -> list[nn.Parameter]:
+        """The parameters as one optimiser should see them: the first layer's weights as their dense
+        (in, K, out) alias (same memory; not in ``parameters()`` or the state dict). Call
+        :meth:`share_first_grad` after ``backward`` and before the optimiser's step."""
+        return [self._first_dense if p is self.weights[0] else p for p in self.parameters()]
+
+    def share_first_grad(self) -> None:
+        """Move the first layer's gradient to its dense alias (so the next backward starts afresh)."""
+        g = self.weights[0].grad
+        self._first_dense.grad = None if g is None else g.permute(1, 0, 2)
+        self.weights[0].grad = None
 
     def numpy_weights(self) -> dict[str, np.ndarray]:
         """Plain float32 arrays in the bundle layout: w{i} (K, in, out), b{i} (K, out)."""

@@ -1,9 +1,12 @@
 """Per-drone experience replay in preallocated numpy rings (never a deque).
 
-Every drone owns its transitions (its own action and its own reward) and samples its own
-minibatch independently, as K separate DQNs would. The observation is global and
-identical for every drone (docs/mission.md, "The encoder and its symmetries"), so the obs and next-obs columns are stored once and
-shared; ``sample`` gathers one (K, B) block of indices for all drones in one go.
+Every drone owns its transitions (its own action and its own reward). The observation is
+global and identical for every drone (docs/mission.md, "The encoder and its symmetries"), so
+the obs and next-obs columns are stored once and shared, and ``sample`` draws one block of B
+rows that every drone trains on (its own action and reward in each row): each drone's
+minibatch is a uniform draw from its memory, as with K separate DQNs, and the states are
+gathered (and augmented) once instead of K times — at K = 26 with the reach segment that
+gather and its augmentation were three quarters of a gradient step (docs/trainer.md, "Throughput").
 """
 from __future__ import annotations
 
@@ -22,7 +25,6 @@ class Replay:
         self.terminated = np.zeros(capacity, np.float32)  # 1 = no bootstrap; truncation stays 0
         self.pos = 0    # next slot to write
         self.size = 0   # filled slots
-        self._drone = np.arange(n_drones)[:, None]
 
     def add(self, obs, actions, rewards, next_obs, terminated) -> None:
         """Add E transitions: obs (E, obs), actions (E, K), rewards (E, K), next_obs (E, obs), terminated (E,)."""
@@ -37,11 +39,10 @@ class Replay:
         self.size = int(min(self.size + n, self.capacity))
 
     def sample(self, batch: int, rng: np.random.Generator):
-        """Independent minibatches for every drone: obs (K, B, obs), actions (K, B), rewards (K, B),
-        next_obs (K, B, obs), terminated (K, B)."""
-        idx = rng.integers(0, self.size, size=(self.n_drones, batch))
-        return (self.obs[idx], self.actions[idx, self._drone], self.rewards[idx, self._drone],
-                self.next_obs[idx], self.terminated[idx])
+        """One minibatch of B rows for all drones: obs (B, obs), actions (K, B), rewards (K, B),
+        next_obs (B, obs), terminated (B,)."""
+        idx = rng.integers(0, self.size, size=batch)
+        return self.obs[idx], self.actions[idx].T, self.rewards[idx].T, self.next_obs[idx], self.terminated[idx]
 
     # -------------------------------------------------------------- checkpoint
     def state(self) -> dict:

@@ -102,13 +102,13 @@ def test_bf16_gradient_step_follows_the_fp32_one_and_keeps_float32_weights():
             tr.obs = nxt
         tr.optimizer.step = lambda: None  # look at the gradients only
         losses[precision] = tr.learn()
-        grads[precision] = torch.cat([p.grad.flatten() for p in tr.policy.parameters()])
+        grads[precision] = torch.cat([p.grad.flatten() for p in tr.policy.optimizer_parameters()])
         assert all(p.dtype == torch.float32 for p in tr.policy.parameters())
     cos = torch.nn.functional.cosine_similarity(grads["fp32"], grads["bf16"], dim=0)
     assert cos > 0.99 and abs(losses["bf16"] - losses["fp32"]) <= 0.02 * losses["fp32"] + 1e-6
 
 
-def test_replay_ring_wraps_and_samples_per_drone():
+def test_replay_ring_wraps_and_samples_one_row_block_for_all_drones():
     r = Replay(capacity=5, obs_size=2, n_drones=3)
     for step in range(7):  # 7 rows into 5 slots: rows 2..6 survive
         obs = np.full((1, 2), step, np.float32)
@@ -117,14 +117,15 @@ def test_replay_ring_wraps_and_samples_per_drone():
     assert r.size == 5 and r.pos == 2
     assert sorted(r.obs[:, 0].tolist()) == [2, 3, 4, 5, 6]
     o, a, rew, o2, term = r.sample(64, np.random.default_rng(0))
-    assert o.shape == (3, 64, 2) and a.shape == (3, 64) and term.shape == (3, 64)
-    step = o[..., 0]
-    # every drone's action and reward belong to the sampled row, and the drones sample independently
-    np.testing.assert_array_equal(a, (step + np.arange(3)[:, None]) % 10)
-    np.testing.assert_array_equal(rew, step * np.array([1, -1, 2])[:, None])
-    np.testing.assert_array_equal(o2[..., 0], step + 0.5)
+    assert o.shape == (64, 2) and a.shape == (3, 64) and rew.shape == (3, 64) and term.shape == (64,)
+    step = o[:, 0]
+    # one block of rows for all drones: every drone's action and reward belong to the sampled row
+    np.testing.assert_array_equal(a, (step[None] + np.arange(3)[:, None]) % 10)
+    np.testing.assert_array_equal(rew, step[None] * np.array([1, -1, 2])[:, None])
+    np.testing.assert_array_equal(o2[:, 0], step + 0.5)
     np.testing.assert_array_equal(term, step % 2)
-    assert not np.array_equal(step[0], step[1])
+    # uniform over the filled slots only, every surviving row drawn
+    assert set(step.tolist()) == {2, 3, 4, 5, 6}
 
 
 def test_exploration_schedule_paper_profile():

@@ -33,7 +33,8 @@ def weights(path) -> dict[str, torch.Tensor]:
 
 
 def test_run_directory_layout_and_contract(tmp_path):
-    summary = train(tmp_path / "run", TINY, HYPER, Budget(env_steps=400), progress=False)
+    # 800: random play needs ~90 steps a tiny mission, so 4 missions x 200 steps end some for metrics rows
+    summary = train(tmp_path / "run", TINY, HYPER, Budget(env_steps=800), progress=False)
     run = tmp_path / "run"
     config = json.loads((run / "config.json").read_text())
     assert config["scenario"] == TINY.to_dict() and config["hyper"]["num_envs"] == 4
@@ -47,7 +48,7 @@ def test_run_directory_layout_and_contract(tmp_path):
     ckpt = load_checkpoint(run)
     assert ckpt.scenario == TINY and not ckpt.qnet.training
     prov = ckpt.provenance
-    assert prov["env_steps"] == summary["env_steps"] >= 400 and prov["seed"] == 0
+    assert prov["env_steps"] == summary["env_steps"] >= 800 and prov["seed"] == 0
     assert prov["schema_version"] == CHECKPOINT_SCHEMA and prov["eval"]["success_rate"] == ev["success_rate"]
     # the greedy policy of the checkpoint is the one evaluated: same missions, same numbers
     from mission.baselines import run_missions
@@ -56,6 +57,7 @@ def test_run_directory_layout_and_contract(tmp_path):
 
 
 @pytest.mark.parametrize("augment", ["off", "both"])
+@pytest.mark.slow
 def test_resume_is_exact(tmp_path, augment):
     h = dataclasses.replace(HYPER, window=2, augment=augment)
     straight = tmp_path / "straight"
@@ -115,6 +117,7 @@ def test_eval_missions_are_held_out_and_fixed():
     assert len(EVAL_SEED) == 2
 
 
+@pytest.mark.slow
 def test_sigterm_saves_a_checkpoint_that_resumes(tmp_path):
     run = tmp_path / "r"
     # the budget only has to outlast the wait below (SIGTERM ends the run); the deadline is a hang
