@@ -136,7 +136,8 @@ def _tables(s: Scenario, margin: float) -> list[str]:
             f"#define MODN_INV_BATTERY_F {_f32(np.float32(1.0 / s.battery))}", "",
             "/* the encoder's float32 values, as mission.encoder rounds them: cell / (N - 1), action / 9, tau / L */",
             _array("float", "MODN_SPAN_F", (np.arange(n) * (1.0 / (n - 1))).astype(np.float32), _f32),
-            _array("float", "MODN_ACTION_F", (np.arange(N_ACTIONS) * (1.0 / (N_ACTIONS - 1))).astype(np.float32), _f32),
+            *([_array("float", "MODN_ACTION_F", (np.arange(N_ACTIONS) * (1.0 / (N_ACTIONS - 1))).astype(np.float32), _f32)]
+              if s.action_encoding == "scaled" else []),
             _array("float", "MODN_REMAINING_F", (np.arange(L + 1) * (1.0 / L)).astype(np.float32), _f32),
             "/* the shield per (cell, action), index (x * N + y) * 10 + action: the action clipped at the grid edge,",
             " * and the least float32 battery that keeps the return reserve + margin after it (shield_table.py) */",

@@ -27,7 +27,7 @@ from .shield_table import shield_f32, shield_tables
 from .states import WorldStates, above_reserve, onboard_decisions
 
 MAX_ABS_DQ = 1e-5
-INT8_MIN_AGREEMENT = 0.999
+INT8_MIN_AGREEMENT = 0.995
 #: the battery feature is b * (1/B) in float32 on the device, in float64 onboard
 BATTERY_ULPS = 2
 

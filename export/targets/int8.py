@@ -27,8 +27,8 @@ from mission.errors import InputError
 
 ACT_MAX = 32767
 W_MAX = 127
-#: fixed-point multipliers of a hidden layer stay below 2^M_BITS (int32, headroom for the sign)
-M_BITS = 30
+#: fixed-point multipliers of a hidden layer stay below 2^M_BITS (int32 with its sign)
+M_BITS = 31
 #: GPTQ's damping of the inputs' second-moment matrix, as a fraction of its mean diagonal
 DAMP = 0.01
 
@@ -146,8 +146,12 @@ def _check_sum_range(n_in: int, bias: np.ndarray, i: int) -> None:
                          "units) could overflow the int32 accumulator")
 
 
+#: how the weights are rounded: "gptq" (error-compensated), "nearest"
+ROUNDINGS = ("gptq", "nearest")
+
+
 def quantise(layers: list[tuple[np.ndarray, np.ndarray]], calib_obs: np.ndarray,
-             inv_in_scale: float | None = None) -> list[QuantLayer]:
+             inv_in_scale: float | None = None, rounding: str = "gptq") -> list[QuantLayer]:
     """``layers`` [(w (in, out), b (out,)) float32] and calibration inputs (n, in) -> quantised layers.
     ``inv_in_scale`` fixes the first layer's input scale (shared by the drones of one build)."""
     _check_accumulator(layers)
@@ -160,7 +164,10 @@ def quantise(layers: list[tuple[np.ndarray, np.ndarray]], calib_obs: np.ndarray,
         w64, b64 = w.astype(np.float64), b.astype(np.float64)
         s_w = np.abs(w64).max(axis=0) / W_MAX
         s_w = np.where(s_w > 0, s_w, 1.0)
-        wq = _gptq(w64.T, x_q * s_in, s_w)
+        if rounding == "gptq":
+            wq = _gptq(w64.T, x_q * s_in, s_w)
+        else:
+            wq = np.clip(np.round(w64 / s_w), -W_MAX, W_MAX).astype(np.int8).T
         acc = x_q @ wq.T.astype(np.int64)
         z_f = x_f @ w64 + b64
         if i == len(layers) - 1:
@@ -177,7 +184,7 @@ def quantise(layers: list[tuple[np.ndarray, np.ndarray]], calib_obs: np.ndarray,
         s_next = max(float(x_f.max()), 1e-12) / ACT_MAX
         r = s_in * s_w / s_next
         # the device keeps the high word of acc * m + rounding and shifts it by ``shift`` more
-        shift = int(np.floor(np.log2(2.0**M_BITS / r.max()))) - 32
+        shift = int(np.floor(np.log2((2.0**M_BITS - 1) / r.max()))) - 32
         if shift < 0:
             raise InputError(f"the int8 target cannot represent layer {i}: its scale ratio {r.max():.3g} (input "
                              "scale x weight scale / output scale) needs a fixed-point multiplier over 31 bits")
@@ -195,10 +202,10 @@ def input_inv_scale(calib_obs: np.ndarray) -> float:
     return float(np.float32(1.0 / s_in)) if s_in > 0 else 1.0
 
 
-def quantise_fleet(nets: dict[int, list], calib_obs: np.ndarray) -> dict[int, list[QuantLayer]]:
+def quantise_fleet(nets: dict[int, list], calib_obs: np.ndarray, rounding: str = "gptq") -> dict[int, list[QuantLayer]]:
     """Every drone's network quantised with one input scale (the observation is shared)."""
     inv = input_inv_scale(calib_obs)
-    return {d: quantise(L, calib_obs, inv) for d, L in nets.items()}
+    return {d: quantise(L, calib_obs, inv, rounding) for d, L in nets.items()}
 
 
 def float_flash_bytes(layers: list[tuple[np.ndarray, np.ndarray]]) -> int:

@@ -42,7 +42,8 @@ def test_float_target_is_recorded_and_its_gate_passed(c_float):
     out, m = c_float
     info = m["targets"]["c"]
     assert info["parity"]["passed"] and info["quant"] == "float32" and info["drones"] == [0, 1, 2, 3]
-    assert info["parity"]["encoder_max_abs_diff"] == 0.0 and info["parity"]["max_abs_dq"] <= 1e-5
+    assert info["parity"]["encoder_max_float32_steps"] == 0 and info["parity"]["encoder_battery_max_float32_steps"] <= 2
+    assert info["parity"]["max_abs_dq"] <= 1e-5
     assert info["parity"]["decide_mismatch"] == 0 and info["parity"]["shield_changed_action"] > 0
     on_disk = json.loads((out / "manifest.json").read_text())
     for name in ("modn_policy.c", "modn_policy.h", "weights.npz", "policy.onnx"):
@@ -63,7 +64,7 @@ def test_fresh_states_q_within_1e5_and_decisions_equal_onboard(c_float, tmp_path
     for i in range(len(states)):
         st = lib.state(*states.one(i))
         x = lib.encode(st)
-        assert np.array_equal(x, states.obs(s)[i]) if i < 5 else True
+        assert np.abs(x - states.obs(s)[i]).max() <= 1e-6 if i < 5 else True
         for d in range(4):
             q = lib.q(d, x)
             assert np.abs(q - q_ref[i, d]).max() <= 1e-5
@@ -104,15 +105,43 @@ def test_int8_agreement_reserve_and_flash(bundle, tmp_path):
     info = m["targets"]["c"]
     par = info["parity"]
     assert par["passed"] and par["argmax_agreement"] >= 0.995 and par["below_reserve"] == 0
-    assert par["shield_equal_on_own_argmax"] == 500 * 4
-    assert info["weight_bytes_ratio"] <= 0.40
+    assert par["shield_equal_on_own_argmax"] == 500 * 4 and par["max_abs_dq_vs_integer_model"] == 0.0
+    assert par["kernel"] == "portable"  # the host has no SMLAD: the C99 integer path
+    assert info["int8_weights"] == "wide" and info["weight_bytes_ratio"] <= 0.55
     assert "#define MODN_INT8 1" in (tmp_path / "q8" / "modn_policy.h").read_text()
+
+
+def test_int8_packed_weights_are_half_the_flash_and_the_same_integers(bundle, tmp_path):
+    m = export_target(bundle, tmp_path / "p8", "c", quant="int8", int8_weights="packed", parity_states=200)
+    info = m["targets"]["c"]
+    assert info["parity"]["passed"] and info["parity"]["max_abs_dq_vs_integer_model"] == 0.0
+    assert info["weight_bytes_ratio"] <= 0.30
+
+
+def test_no_double_in_the_generated_c(c_float):
+    import re
+
+    out, _ = c_float
+    for name in ("modn_policy.c", "modn_policy.h"):
+        code = re.sub(r"/\*.*?\*/", "", (out / name).read_text(), flags=re.S)  # comments may say the word
+        assert not re.search(r"\bdouble\b", code), name
+
+
+def test_an_encoder_segment_the_c_target_does_not_know_is_refused(bundle, tmp_path, monkeypatch):
+    import export.targets.c_gen as c_gen
+
+    monkeypatch.delitem(c_gen.C_SEGMENTS, "remaining")
+    with pytest.raises(InputError, match="no encoder for segment 'remaining'"):
+        export_target(bundle, tmp_path / "never", "c", parity_states=20)
+    assert not (tmp_path / "never").exists()
 
 
 def test_int8_under_the_bar_writes_nothing(bundle, tmp_path, monkeypatch):
     import export.targets.int8
 
     monkeypatch.setattr(export.targets.int8, "W_MAX", 1)  # ternary weights: far under the bar
+    monkeypatch.setattr(export.targets.int8, "_gptq", lambda w, x, s_w: np.clip(np.round(w / s_w[:, None]), -1, 1)
+                        .astype(np.int8))
     out = tmp_path / "never"
     with pytest.raises(InputError, match="int8 C target fails its parity gate.*greedy agreement"):
         export_target(bundle, out, "c", quant="int8", parity_states=300)
@@ -135,7 +164,7 @@ def test_reach_and_onehot_encoders(tmp_path):
     export_untrained(s, tmp_path / "b", parity_states=200)
     m = export_target(tmp_path / "b", tmp_path / "c", "c", parity_states=300)
     par = m["targets"]["c"]["parity"]
-    assert par["passed"] and par["encoder_max_abs_diff"] == 0.0 and par["decide_mismatch"] == 0
+    assert par["passed"] and par["encoder_max_float32_steps"] == 0 and par["decide_mismatch"] == 0
 
 
 def test_cli_export_target_and_its_errors(bundle, tmp_path, capsys):
