@@ -51,105 +51,127 @@ def ack(conn, sysid, command, timeout=PATIENCE):
     return recv(conn, "COMMAND_ACK", sysid, timeout, cond=lambda m: m.command == command).result
 
 
+def _every_vehicle_streams_the_stock_set(gcs) -> None:
+    seen, types = set(), {}
+    end = time.monotonic() + PATIENCE
+    want = {"HEARTBEAT", "SYS_STATUS", "BATTERY_STATUS", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED",
+            "HOME_POSITION", "EXTENDED_SYS_STATE", "ATTITUDE", "SYSTEM_TIME", "NAMED_VALUE_INT"}
+    while time.monotonic() < end and not (len(seen) == 4 and all(want <= t for t in types.values())):
+        m = gcs.recv_match(blocking=True, timeout=0.1)
+        if m is not None:
+            seen.add(m.get_srcSystem())
+            types.setdefault(m.get_srcSystem(), set()).add(m.get_type())
+    assert seen == {1, 2, 3, 4}
+    assert all(want <= t for t in types.values()), types
+
+
+def _a_vehicle_on_the_ground_reads_as_arducopter_does(gcs) -> None:
+    hb = recv(gcs, "HEARTBEAT", 2)
+    assert (hb.type, hb.autopilot, hb.custom_mode) == (M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA, 0)
+    assert not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED and hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    bat = recv(gcs, "BATTERY_STATUS", 2)
+    assert bat.battery_remaining == 100 and bat.energy_consumed == 0 and sum(bat.voltages[:4]) == pytest.approx(16800, abs=4)
+    pos = recv(gcs, "GLOBAL_POSITION_INT", 2)
+    lat, lon = home_latlon(S)
+    assert (pos.lat, pos.lon, pos.relative_alt) == (round(float(lat) * 1e7), round(float(lon) * 1e7), 0)
+    assert recv(gcs, "EXTENDED_SYS_STATE", 2).landed_state == M.MAV_LANDED_STATE_ON_GROUND
+    assert recv(gcs, "SYS_STATUS", 2).voltage_battery == 16800
+
+
+def _take_off_and_fly_one_cell(gcs, fleet) -> None:
+    t = gcs.mav
+    # a command for system 9 (nobody) and one for system 3 must not move system 2
+    t.command_long_send(9, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    t.command_long_send(3, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, CopterMode.GUIDED, 0, 0, 0, 0, 0)
+    assert ack(gcs, 3, M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_ACCEPTED
+    assert fleet.vehicles[1].mode == CopterMode.STABILIZE and not any(v.armed for v in fleet.vehicles)
+    # GUIDED by SET_MODE (acked as command 11, like ArduCopter), arm, take off
+    t.set_mode_send(2, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, CopterMode.GUIDED)
+    assert ack(gcs, 2, 11) == M.MAV_RESULT_ACCEPTED
+    t.command_long_send(2, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    assert ack(gcs, 2, M.MAV_CMD_COMPONENT_ARM_DISARM) == M.MAV_RESULT_ACCEPTED
+    hb = recv(gcs, "HEARTBEAT", 2, cond=lambda m: m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+    assert hb.custom_mode == CopterMode.GUIDED and hb.system_status == M.MAV_STATE_ACTIVE
+    assert mavutil.mode_string_v10(hb) == "GUIDED"  # pymavlink's ArduCopter mode table reads it
+    t.command_long_send(2, 1, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, S.altitude_m)
+    assert ack(gcs, 2, M.MAV_CMD_NAV_TAKEOFF) == M.MAV_RESULT_ACCEPTED
+    recv(gcs, "LOCAL_POSITION_NED", 2, cond=lambda m: abs(m.z + S.altitude_m) < 0.01)
+    assert recv(gcs, "EXTENDED_SYS_STATE", 2).landed_state == M.MAV_LANDED_STATE_IN_AIR
+    # fly to cell (1, 2)
+    n, e = cell_to_ned(S, 1, 2)
+    t.set_position_target_local_ned_send(0, 2, 1, M.MAV_FRAME_LOCAL_NED, POSITION_ONLY_MASK, n, e, -S.altitude_m,
+                                         0, 0, 0, 0, 0, 0, 0, 0)
+    mid = recv(gcs, "LOCAL_POSITION_NED", 2, cond=lambda m: abs(m.vx) + abs(m.vy) > 1)
+    assert np.hypot(mid.vx, mid.vy) == pytest.approx(S.speed_mps, rel=1e-3)
+    at = recv(gcs, "LOCAL_POSITION_NED", 2, cond=lambda m: np.hypot(m.x - n, m.y - e) < 0.01)
+    assert at.vx == 0 and at.vy == 0
+    gp = recv(gcs, "GLOBAL_POSITION_INT", 2)
+    assert gp.relative_alt == pytest.approx(S.altitude_m * 1000, abs=1)
+
+
+def _every_command_is_answered(gcs) -> None:
+    """Every command gets an ACK; unknown ones UNSUPPORTED; requested messages come with it."""
+    t = gcs.mav
+    for cmd, params, reply in ((M.MAV_CMD_REQUEST_MESSAGE, (M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,), "AUTOPILOT_VERSION"),
+                               (M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, (1,), "AUTOPILOT_VERSION"),
+                               (M.MAV_CMD_GET_HOME_POSITION, (), "HOME_POSITION"),
+                               (M.MAV_CMD_GET_MESSAGE_INTERVAL, (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,), "MESSAGE_INTERVAL")):
+        t.command_long_send(2, 1, cmd, 0, *(list(params) + [0] * (7 - len(params))))
+        got = collect(gcs, 2, ["COMMAND_ACK", reply])
+        assert got["COMMAND_ACK"].command == cmd and got["COMMAND_ACK"].result == M.MAV_RESULT_ACCEPTED
+        if reply == "AUTOPILOT_VERSION":
+            av = got[reply]
+            assert av.capabilities & M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 and av.flight_sw_version >> 24 == 4
+        if reply == "MESSAGE_INTERVAL":
+            assert got[reply].interval_us == 250_000  # 4 Hz position by default
+    for cmd, params, result in (
+        (M.MAV_CMD_SET_MESSAGE_INTERVAL, (M.MAVLINK_MSG_ID_ATTITUDE, 100000), M.MAV_RESULT_ACCEPTED),
+        (M.MAV_CMD_IMAGE_START_CAPTURE, (0, 0, 0), M.MAV_RESULT_ACCEPTED),
+        (M.MAV_CMD_IMAGE_STOP_CAPTURE, (), M.MAV_RESULT_ACCEPTED),
+        (M.MAV_CMD_REQUEST_MESSAGE, (9999,), M.MAV_RESULT_UNSUPPORTED),
+        (M.MAV_CMD_USER_1, (), M.MAV_RESULT_UNSUPPORTED),
+        (M.MAV_CMD_DO_SET_MODE, (1, 77), M.MAV_RESULT_FAILED),
+        (M.MAV_CMD_COMPONENT_ARM_DISARM, (0,), M.MAV_RESULT_FAILED),  # no disarm in flight
+        (M.MAV_CMD_NAV_RETURN_TO_LAUNCH, (), M.MAV_RESULT_ACCEPTED),
+    ):
+        p = list(params) + [0] * (7 - len(params))
+        t.command_long_send(2, 1, cmd, 0, *p)
+        assert ack(gcs, 2, cmd) == result, cmd
+
+
+def _rtl_lands_home_and_parameters_answer(gcs, fleet) -> None:
+    t = gcs.mav
+    recv(gcs, "HEARTBEAT", 2, cond=lambda m: m.custom_mode == CopterMode.RTL)
+    # RTL brings it home and lands it (disarmed on landing, like ArduCopter)
+    recv(gcs, "HEARTBEAT", 2, cond=lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+    v = fleet.vehicles[1]
+    assert v.landed and v.cell == S.base_xy
+    # parameters and the mission list answer so ground stations do not hang
+    t.param_request_list_send(2, 1)
+    first = recv(gcs, "PARAM_VALUE", 2)
+    assert first.param_count >= 10
+    t.param_request_read_send(2, 1, b"BATT_CAPACITY", -1)
+    pv = recv(gcs, "PARAM_VALUE", 2, cond=lambda m: m.param_id == "BATT_CAPACITY")
+    assert pv.param_value == pytest.approx(S.battery_wh / 14.8 * 1000, abs=1)
+    t.mission_request_list_send(2, 1)
+    assert recv(gcs, "MISSION_COUNT", 2).count == 0
+
+
 @pytest.mark.slow
 def test_plain_pymavlink_client_sees_every_vehicle_and_flies_one():
     port = free_udp_port()
     gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=GCS_SYSTEM,
                                      source_component=GCS_COMPONENT, dialect="common")
     gcs.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)  # a busy test machine may pause us
-    with Fleet(S, speed=6, outs=[("127.0.0.1", port)]) as fleet:
-        seen, types = set(), {}
-        end = time.monotonic() + PATIENCE
-        want = {"HEARTBEAT", "SYS_STATUS", "BATTERY_STATUS", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED",
-                "HOME_POSITION", "EXTENDED_SYS_STATE", "ATTITUDE", "SYSTEM_TIME", "NAMED_VALUE_INT"}
-        while time.monotonic() < end and not (len(seen) == 4 and all(want <= t for t in types.values())):
-            m = gcs.recv_match(blocking=True, timeout=0.1)
-            if m is not None:
-                seen.add(m.get_srcSystem())
-                types.setdefault(m.get_srcSystem(), set()).add(m.get_type())
-        assert seen == {1, 2, 3, 4}
-        assert all(want <= t for t in types.values()), types
-        hb = recv(gcs, "HEARTBEAT", 2)
-        assert (hb.type, hb.autopilot, hb.custom_mode) == (M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA, 0)
-        assert not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED and hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        bat = recv(gcs, "BATTERY_STATUS", 2)
-        assert bat.battery_remaining == 100 and bat.energy_consumed == 0 and sum(bat.voltages[:4]) == pytest.approx(16800, abs=4)
-        pos = recv(gcs, "GLOBAL_POSITION_INT", 2)
-        lat, lon = home_latlon(S)
-        assert (pos.lat, pos.lon, pos.relative_alt) == (round(float(lat) * 1e7), round(float(lon) * 1e7), 0)
-        assert recv(gcs, "EXTENDED_SYS_STATE", 2).landed_state == M.MAV_LANDED_STATE_ON_GROUND
-        assert recv(gcs, "SYS_STATUS", 2).voltage_battery == 16800
-
-        t = gcs.mav
-        # a command for system 9 (nobody) and one for system 3 must not move system 2
-        t.command_long_send(9, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
-        t.command_long_send(3, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, CopterMode.GUIDED, 0, 0, 0, 0, 0)
-        assert ack(gcs, 3, M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_ACCEPTED
-        assert fleet.vehicles[1].mode == CopterMode.STABILIZE and not any(v.armed for v in fleet.vehicles)
-        # GUIDED by SET_MODE (acked as command 11, like ArduCopter), arm, take off
-        t.set_mode_send(2, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, CopterMode.GUIDED)
-        assert ack(gcs, 2, 11) == M.MAV_RESULT_ACCEPTED
-        t.command_long_send(2, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
-        assert ack(gcs, 2, M.MAV_CMD_COMPONENT_ARM_DISARM) == M.MAV_RESULT_ACCEPTED
-        hb = recv(gcs, "HEARTBEAT", 2, cond=lambda m: m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
-        assert hb.custom_mode == CopterMode.GUIDED and hb.system_status == M.MAV_STATE_ACTIVE
-        assert mavutil.mode_string_v10(hb) == "GUIDED"  # pymavlink's ArduCopter mode table reads it
-        t.command_long_send(2, 1, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, S.altitude_m)
-        assert ack(gcs, 2, M.MAV_CMD_NAV_TAKEOFF) == M.MAV_RESULT_ACCEPTED
-        recv(gcs, "LOCAL_POSITION_NED", 2, cond=lambda m: abs(m.z + S.altitude_m) < 0.01)
-        assert recv(gcs, "EXTENDED_SYS_STATE", 2).landed_state == M.MAV_LANDED_STATE_IN_AIR
-        # fly to cell (1, 2)
-        n, e = cell_to_ned(S, 1, 2)
-        t.set_position_target_local_ned_send(0, 2, 1, M.MAV_FRAME_LOCAL_NED, POSITION_ONLY_MASK, n, e, -S.altitude_m,
-                                             0, 0, 0, 0, 0, 0, 0, 0)
-        mid = recv(gcs, "LOCAL_POSITION_NED", 2, cond=lambda m: abs(m.vx) + abs(m.vy) > 1)
-        assert np.hypot(mid.vx, mid.vy) == pytest.approx(S.speed_mps, rel=1e-3)
-        at = recv(gcs, "LOCAL_POSITION_NED", 2, cond=lambda m: np.hypot(m.x - n, m.y - e) < 0.01)
-        assert at.vx == 0 and at.vy == 0
-        gp = recv(gcs, "GLOBAL_POSITION_INT", 2)
-        assert gp.relative_alt == pytest.approx(S.altitude_m * 1000, abs=1)
-
-        # every command gets an ACK; unknown ones UNSUPPORTED; requested messages come with it
-        for cmd, params, reply in ((M.MAV_CMD_REQUEST_MESSAGE, (M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,), "AUTOPILOT_VERSION"),
-                                   (M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, (1,), "AUTOPILOT_VERSION"),
-                                   (M.MAV_CMD_GET_HOME_POSITION, (), "HOME_POSITION"),
-                                   (M.MAV_CMD_GET_MESSAGE_INTERVAL, (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,), "MESSAGE_INTERVAL")):
-            t.command_long_send(2, 1, cmd, 0, *(list(params) + [0] * (7 - len(params))))
-            got = collect(gcs, 2, ["COMMAND_ACK", reply])
-            assert got["COMMAND_ACK"].command == cmd and got["COMMAND_ACK"].result == M.MAV_RESULT_ACCEPTED
-            if reply == "AUTOPILOT_VERSION":
-                av = got[reply]
-                assert av.capabilities & M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 and av.flight_sw_version >> 24 == 4
-            if reply == "MESSAGE_INTERVAL":
-                assert got[reply].interval_us == 250_000  # 4 Hz position by default
-        for cmd, params, result in (
-            (M.MAV_CMD_SET_MESSAGE_INTERVAL, (M.MAVLINK_MSG_ID_ATTITUDE, 100000), M.MAV_RESULT_ACCEPTED),
-            (M.MAV_CMD_IMAGE_START_CAPTURE, (0, 0, 0), M.MAV_RESULT_ACCEPTED),
-            (M.MAV_CMD_IMAGE_STOP_CAPTURE, (), M.MAV_RESULT_ACCEPTED),
-            (M.MAV_CMD_REQUEST_MESSAGE, (9999,), M.MAV_RESULT_UNSUPPORTED),
-            (M.MAV_CMD_USER_1, (), M.MAV_RESULT_UNSUPPORTED),
-            (M.MAV_CMD_DO_SET_MODE, (1, 77), M.MAV_RESULT_FAILED),
-            (M.MAV_CMD_COMPONENT_ARM_DISARM, (0,), M.MAV_RESULT_FAILED),  # no disarm in flight
-            (M.MAV_CMD_NAV_RETURN_TO_LAUNCH, (), M.MAV_RESULT_ACCEPTED),
-        ):
-            p = list(params) + [0] * (7 - len(params))
-            t.command_long_send(2, 1, cmd, 0, *p)
-            assert ack(gcs, 2, cmd) == result, cmd
-        hb = recv(gcs, "HEARTBEAT", 2, cond=lambda m: m.custom_mode == CopterMode.RTL)
-        # RTL brings it home and lands it (disarmed on landing, like ArduCopter)
-        recv(gcs, "HEARTBEAT", 2, cond=lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
-        v = fleet.vehicles[1]
-        assert v.landed and v.cell == S.base_xy
-        # parameters and the mission list answer so ground stations do not hang
-        t.param_request_list_send(2, 1)
-        first = recv(gcs, "PARAM_VALUE", 2)
-        assert first.param_count >= 10
-        t.param_request_read_send(2, 1, b"BATT_CAPACITY", -1)
-        pv = recv(gcs, "PARAM_VALUE", 2, cond=lambda m: m.param_id == "BATT_CAPACITY")
-        assert pv.param_value == pytest.approx(S.battery_wh / 14.8 * 1000, abs=1)
-        t.mission_request_list_send(2, 1)
-        assert recv(gcs, "MISSION_COUNT", 2).count == 0
-    gcs.close()
+    try:
+        with Fleet(S, speed=6, outs=[("127.0.0.1", port)]) as fleet:
+            _every_vehicle_streams_the_stock_set(gcs)
+            _a_vehicle_on_the_ground_reads_as_arducopter_does(gcs)
+            _take_off_and_fly_one_cell(gcs, fleet)
+            _every_command_is_answered(gcs)
+            _rtl_lands_home_and_parameters_answer(gcs, fleet)
+    finally:
+        gcs.close()
 
 
 def test_battery_drains_as_the_energy_model_says_over_a_scripted_flight():
