@@ -109,6 +109,12 @@ def section_sizes(elf: Path) -> dict[str, int]:
     return sizes
 
 
+def soft_double_routines(elf: Path) -> list[str]:
+    """libgcc's software double-precision routines linked into the image (none when the code has no double)."""
+    out = subprocess.run(["arm-none-eabi-nm", str(elf)], capture_output=True, text=True, check=True).stdout
+    return sorted({line.split()[-1] for line in out.splitlines() if re.search(r"__aeabi_d|__.*df[23]", line)})
+
+
 def static_stack(work: Path, root: str = "Reset_Handler") -> int:
     """Worst stack depth from ``root`` over the call graphs GCC wrote (*.ci)."""
     frame: dict[str, int] = {}
@@ -178,7 +184,7 @@ def mcu_run(c_dir: Path, s: Scenario, drones: tuple[int, ...], states, b: Board,
     return {
         "board": b.machine, "mhz": b.mhz, "mhz_source": b.mhz_source,
         "flash_bytes": int(flash), "ram_bytes": int(sec.get(".data", 0) + sec.get(".bss", 0) + stack),
-        "sections": sec, "stack_static_bytes": int(stack_static), "stack_measured_bytes": int(run["stack_high_water"]),
+        "sections": sec, "soft_double_routines": soft_double_routines(elf), "stack_static_bytes": int(stack_static), "stack_measured_bytes": int(run["stack_high_water"]),
         "instructions_per_decision": float(np.median(insns)),
         "instructions_per_decision_max": float(insns.max()),
         "instructions_network_only": float(np.median(q_insns)),

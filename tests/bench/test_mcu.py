@@ -35,15 +35,28 @@ def test_paper_fixed_on_both_boards_agrees_and_fits(paper):
         assert t["insns_per_tick"] == 40.0       # the harness's own check of the icount scale
         assert t["flash_bytes"] <= 64 * 1024 and t["ram_bytes"] <= 16 * 1024
         assert t["stack_static_bytes"] >= t["stack_measured_bytes"] > 0
+        assert t["soft_double_routines"] == []  # float32 only: nothing for the M4's missing double FPU
         assert t["instructions_network_only"] > 6_600  # at least one instruction per multiply-add
     m4 = r["targets"]["cortex-m4"]
     assert m4["est_us_cpi2"] <= 1000.0  # <= 1 ms at 168 MHz even at two cycles per instruction
 
 
 @needs_tools
+def test_int8_one_drone_uses_the_dsp_and_meets_its_budget_on_the_m4(paper):
+    r = mcu_section(paper, "int8", drone=0, n_states=40)
+    for name, t in r["targets"].items():
+        # the boards run the SMLAD kernel, the host the portable C99 integers: the same Q bit for bit
+        assert t["passed"] and t["max_abs_dq_vs_host_c"] == 0.0 and t["decide_equal_host_c"] == t["pairs"], name
+        assert t["soft_double_routines"] == [], name  # no double anywhere in the image
+    m4 = r["targets"]["cortex-m4"]
+    assert m4["instructions_per_decision"] <= 10_000          # issue 28: whole modn_decide
+    assert m4["instructions_network_only"] >= 6_528 * 0.75    # 16 multiply-adds in 13 instructions at best
+
+
+@needs_tools
 def test_int8_fleet_build_runs_the_same_on_the_boards(paper):
     r = mcu_section(paper, "int8", drone=None, n_states=60)
-    assert r["weight_bytes"] <= 0.40 * r["float32_weight_bytes"]
+    assert r["weight_bytes"] <= 0.55 * r["float32_weight_bytes"]  # wide layout: int8 values in int16 pairs
     for t in r["targets"].values():
         assert t["decide_equal_host_c"] == t["pairs"] == 60 * 4 and t["max_abs_dq_vs_host_c"] == 0.0
 
