@@ -137,7 +137,8 @@ def static_stack(work: Path, root: str = "Reset_Handler") -> int:
     return depth(root, frozenset())
 
 
-RECORD = np.dtype([("decide", "<i4"), ("decide_ticks", "<u4"), ("q_ticks", "<u4"), ("q", "<f4", 10)])
+RECORD = np.dtype([("decide", "<i4"), ("decide_ticks", "<u4"), ("q_ticks", "<u4"), ("act_ticks", "<u4"),
+                   ("q", "<f4", 10)])
 
 
 def run_firmware(elf: Path, b: Board, state_bytes: list[bytes], work: Path, timeout_s: float = 300) -> dict:
@@ -181,6 +182,7 @@ def mcu_run(c_dir: Path, s: Scenario, drones: tuple[int, ...], states, b: Board,
     rec = run["records"].reshape(len(states), len(drones))
     insns = rec["decide_ticks"].astype(np.float64) * run["insns_per_tick"]
     q_insns = rec["q_ticks"].astype(np.float64) * run["insns_per_tick"]
+    act_insns = rec["act_ticks"].astype(np.float64) * run["insns_per_tick"]
     return {
         "board": b.machine, "mhz": b.mhz, "mhz_source": b.mhz_source,
         "flash_bytes": int(flash), "ram_bytes": int(sec.get(".data", 0) + sec.get(".bss", 0) + stack),
@@ -188,6 +190,7 @@ def mcu_run(c_dir: Path, s: Scenario, drones: tuple[int, ...], states, b: Board,
         "instructions_per_decision": float(np.median(insns)),
         "instructions_per_decision_max": float(insns.max()),
         "instructions_network_only": float(np.median(q_insns)),
+        "instructions_act": float(np.median(act_insns)),
         "insns_per_tick": run["insns_per_tick"],
         "est_us": float(np.median(insns)) / b.mhz, "est_us_cpi2": 2 * float(np.median(insns)) / b.mhz,
         "decide": rec["decide"].astype(np.int64), "q": rec["q"].astype(np.float32),

@@ -6,7 +6,7 @@
  *   in:  u32 magic 'MODN', u32 n_states, u32 state_bytes, then n_states x struct modn_state
  *   out: u32 magic, u32 n_records, u32 calibration ticks of CALIBRATION_LOOPS x {subs; bne}
  *        (2 instructions each: checks the ticks-to-instructions scale on the run itself), then per (state, loaded drone) one record
- *        {i32 decide, u32 decide_ticks, u32 q_ticks, float q[10]}, then u32 stack bytes.
+ *        {i32 decide, u32 decide_ticks, u32 q_ticks, u32 act_ticks, float q[10]}, then u32 stack bytes.
  * Ticks are SysTick counts at the core clock; under QEMU -icount shift=0 the virtual clock
  * advances 1 ns per instruction and the MPS2 core clock is 25 MHz, so one tick = 40
  * instructions (docs/embedded.md, "Instructions per decision"). */
@@ -61,7 +61,7 @@ static uint32_t calibration_ticks(void)
     return (t0 - t1) & 0xFFFFFFu;
 }
 
-struct record { int32_t decide; uint32_t decide_ticks, q_ticks; float q[MODN_N_ACTIONS]; };
+struct record { int32_t decide; uint32_t decide_ticks, q_ticks, act_ticks; float q[MODN_N_ACTIONS]; };
 
 static uint32_t elapsed(uint32_t t0, uint32_t t1) { return (t0 - t1) & 0xFFFFFFu; }  /* SysTick counts down */
 
@@ -103,6 +103,10 @@ int main(void)
             (void)modn_q(d, obs, r.q);
             t1 = SYST_CVR;
             r.q_ticks = elapsed(t0, t1);
+            t0 = SYST_CVR;
+            (void)modn_act(d, obs);
+            t1 = SYST_CVR;
+            r.act_ticks = elapsed(t0, t1);
             if (sh_rw(0x05, out, &r, sizeof r) != 0)
                 return 1;
         }

@@ -29,6 +29,8 @@ ACT_MAX = 32767
 W_MAX = 127
 #: fixed-point multipliers of a hidden layer stay below 2^M_BITS (int32 with its sign)
 M_BITS = 31
+#: ... and keep at least 2^M_MIN_BITS for the largest (precision: 2^-22 relative)
+M_MIN_BITS = 22
 #: GPTQ's damping of the inputs' second-moment matrix, as a fraction of its mean diagonal
 DAMP = 0.01
 
@@ -110,9 +112,9 @@ def forward(layers: list[QuantLayer], obs: np.ndarray) -> np.ndarray:
 
 
 def _requant(acc: np.ndarray, L: QuantLayer) -> np.ndarray:
-    """relu((acc * m + 2^(31 + shift)) >> (32 + shift)) saturated to int16: the C, exactly."""
-    t = acc * L.m + (1 << (31 + L.shift))
-    return np.where(t <= 0, 0, np.minimum((t >> 32) >> L.shift, ACT_MAX))
+    """relu(floor((acc * m + 2^31) / 2^(32 + shift))) saturated to int16: the C (and SMMULR), exactly."""
+    t = acc * L.m + (1 << 31)
+    return np.where(t < 0, 0, np.minimum(t >> (32 + L.shift), ACT_MAX))
 
 
 def _gptq(w: np.ndarray, x: np.ndarray, s_w: np.ndarray) -> np.ndarray:
@@ -183,12 +185,13 @@ def quantise(layers: list[tuple[np.ndarray, np.ndarray]], calib_obs: np.ndarray,
         x_f = np.maximum(z_f, 0.0)
         s_next = max(float(x_f.max()), 1e-12) / ACT_MAX
         r = s_in * s_w / s_next
-        # the device keeps the high word of acc * m + rounding and shifts it by ``shift`` more
+        # the device keeps the high word of acc * m + 2^31 (rounded) and shifts it by ``shift``
+        # more (floor): shift 0 whenever m keeps >= M_MIN_BITS of precision, so the rounding is exact
         shift = int(np.floor(np.log2((2.0**M_BITS - 1) / r.max()))) - 32
         if shift < 0:
             raise InputError(f"the int8 target cannot represent layer {i}: its scale ratio {r.max():.3g} (input "
                              "scale x weight scale / output scale) needs a fixed-point multiplier over 31 bits")
-        shift = min(shift, 31)
+        shift = int(np.clip(M_MIN_BITS - np.floor(np.log2(r.max() * 2.0**32)) - 1, 0, min(shift, 31)))
         m = np.round(r * 2.0**(32 + shift)).astype(np.int64)
         L = QuantLayer(wq, inv, bias=bias, m=m, shift=shift)
         out.append(L)

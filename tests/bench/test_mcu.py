@@ -50,6 +50,7 @@ def test_int8_one_drone_uses_the_dsp_and_meets_its_budget_on_the_m4(paper):
         assert t["soft_double_routines"] == [], name  # no double anywhere in the image
     m4 = r["targets"]["cortex-m4"]
     assert m4["instructions_per_decision"] <= 10_000          # issue 28: whole modn_decide
+    assert m4["instructions_act"] <= 8_000                    # issue 28: modn_act, one drone
     assert m4["instructions_network_only"] >= 6_528 * 0.75    # 16 multiply-adds in 13 instructions at best
 
 

@@ -55,8 +55,11 @@ static int32_t dot4(int32_t acc, uint32_t w, uint32_t xa, uint32_t xb)
 /* The wide layout's 4-output block on a DSP core, the hot loop of the whole decision: per
  * group of 4 inputs one LDRD of the activations, two LDMs of the 4 outputs' 8 weight words
  * and 8 SMLADs (16 multiply-adds in 13 instructions). The sums start at init[0..3] and stay
- * in r4-r7. n_g >= 1. The same integers as the C loop below (tests compare the paths). */
-void modn_block4(const uint32_t *w, const uint32_t *x, const uint32_t *x_end, int32_t *acc, const int32_t *init);
+ * in r4-r7. Then, with m == 0, they are stored to out[0..3]; else each is requantised as
+ * requant() below does (SMMULR = (acc * m + 2^31) >> 32, ASR by shift, USAT #15 = relu and
+ * saturation) and the four int16 results stored as two packed words. n_g >= 1. */
+void modn_block4(const uint32_t *w, const uint32_t *x, const uint32_t *x_end, void *out, const int32_t *init,
+                 const int32_t *m, int shift);
 __asm__(".syntax unified\n.thumb\n.text\n.align 2\n.global modn_block4\n.type modn_block4, %function\n.thumb_func\n"
         "modn_block4:\n"
         "    push {r4-r11, lr}\n"
@@ -75,7 +78,28 @@ __asm__(".syntax unified\n.thumb\n.text\n.align 2\n.global modn_block4\n.type mo
         "    smlad r7, lr, r9, r7\n"
         "    cmp r1, r2\n"
         "    bne 1b\n"
+        "    ldr r12, [sp, #40]\n"
+        "    cmp r12, #0\n"
+        "    bne 2f\n"
         "    stmia r3, {r4-r7}\n"
+        "    pop {r4-r11, pc}\n"
+        "2:  ldmia r12, {r8-r11}\n"
+        "    ldr r12, [sp, #44]\n"
+        "    smmulr r4, r4, r8\n"
+        "    smmulr r5, r5, r9\n"
+        "    smmulr r6, r6, r10\n"
+        "    smmulr r7, r7, r11\n"
+        "    asr r4, r4, r12\n"
+        "    asr r5, r5, r12\n"
+        "    asr r6, r6, r12\n"
+        "    asr r7, r7, r12\n"
+        "    usat r4, #15, r4\n"
+        "    usat r5, #15, r5\n"
+        "    usat r6, #15, r6\n"
+        "    usat r7, #15, r7\n"
+        "    pkhbt r4, r4, r5, lsl #16\n"
+        "    pkhbt r6, r6, r7, lsl #16\n"
+        "    strd r4, r6, [r3]\n"
         "    pop {r4-r11, pc}\n"
         ".size modn_block4, .-modn_block4\n");
 #define MODN_ASM_BLOCK4 1
@@ -97,13 +121,9 @@ __asm__(".syntax unified\n.thumb\n.text\n.align 2\n.global modn_block4\n.type mo
 /* acc[o] for all outputs: x has n_g groups of 4 inputs (2 words each); w in blocks of 4
  * outputs (then 2, then 1), group by group, WPG words per output and group */
 static inline void sums(const uint32_t *restrict w, const uint32_t *restrict x, int32_t *restrict acc,
-                        const int32_t *init, const int n_g, const int n_out)
+                        const int32_t *init, const int n_g, const int o_start, const int n_out)
 {
-    int o = 0, g;
-#if MODN_ASM_BLOCK4
-    for (; o + 4 <= n_out; o += 4, w += 4 * WPG * n_g)
-        modn_block4(w, x, x + 2 * n_g, acc + o, init + o);
-#endif
+    int o = o_start, g;
     for (; o + 4 <= n_out; o += 4) {
         int32_t a0 = init[o], a1 = init[o + 1], a2 = init[o + 2], a3 = init[o + 3];
         const uint32_t *xp = x;
@@ -134,15 +154,15 @@ static inline void sums(const uint32_t *restrict w, const uint32_t *restrict x, 
 }
 
 /* a hidden layer: the sums start at the bias (in accumulator units); the output is
- * relu((acc * m[o] + 2^(31 + shift)) >> (32 + shift)) saturated to int16, all in integers
- * (the next layer's input scale is folded into m at export), written as packed pairs and
- * padded with zeros to the next layer's n_g_next groups */
-static inline int32_t requant(int32_t acc, int32_t m, const int shift)
+ * relu(floor((acc * m[o] + 2^31) / 2^(32 + shift))) saturated to int16, all in integers (the
+ * next layer's input scale is folded into m at export), written as packed pairs and padded
+ * with zeros to the next layer's n_g_next groups */
+static inline uint32_t requant(int32_t acc, int32_t m, const int shift)
 {
-    const int64_t t = (int64_t)acc * m + ((int64_t)1 << (31 + shift));
-    /* relu: t <= 0 -> 0, so no right shift of a negative number (implementation-defined) */
-    const int32_t v = t <= 0 ? 0 : (int32_t)((uint64_t)t >> 32) >> shift;
-    return v > 32767 ? 32767 : v;
+    const int64_t t = (int64_t)acc * m + ((int64_t)1 << 31);
+    /* relu: t < 0 -> 0, so no right shift of a negative number (implementation-defined) */
+    const uint64_t v = t < 0 ? 0u : (uint64_t)t >> (32 + shift);
+    return v > 32767u ? 32767u : (uint32_t)v;
 }
 
 static inline void dense_hidden(const struct modn_layer *L, const uint32_t *restrict x, uint32_t *restrict y,
@@ -150,12 +170,16 @@ static inline void dense_hidden(const struct modn_layer *L, const uint32_t *rest
 {
     int32_t acc[MODN_MAX_WIDTH];
     const int shift = L->shift;
-    int o;
-    sums(L->w, x, acc, L->bias, n_g, n_out);
-    for (o = 0; o + 1 < n_out; o += 2)
-        y[o >> 1] = (uint32_t)requant(acc[o], L->m[o], shift) | ((uint32_t)requant(acc[o + 1], L->m[o + 1], shift) << 16);
+    int o = 0;
+#if MODN_ASM_BLOCK4
+    for (; o + 4 <= n_out; o += 4)  /* sums and requantisation in registers, 4 outputs at a time */
+        modn_block4(L->w + 4 * WPG * n_g * (o >> 2), x, x + 2 * n_g, y + (o >> 1), L->bias + o, L->m + o, shift);
+#endif
+    sums(L->w + WPG * n_g * o, x, acc, L->bias, n_g, o, n_out);
+    for (; o + 1 < n_out; o += 2)
+        y[o >> 1] = requant(acc[o], L->m[o], shift) | (requant(acc[o + 1], L->m[o + 1], shift) << 16);
     if (o < n_out)
-        y[o >> 1] = (uint32_t)requant(acc[o], L->m[o], shift);
+        y[o >> 1] = requant(acc[o], L->m[o], shift);
     for (o = (n_out + 1) >> 1; o < 2 * n_g_next; ++o)
         y[o] = 0;
 }
@@ -165,25 +189,32 @@ static inline void dense_last(const struct modn_layer *L, const uint32_t *restri
                               const int n_out)
 {
     int32_t acc[MODN_MAX_WIDTH];
-    int o;
-    sums(L->w, x, acc, L->bias, n_g, n_out);
+    int o = 0;
+#if MODN_ASM_BLOCK4
+    for (; o + 4 <= n_out; o += 4)
+        modn_block4(L->w + 4 * WPG * n_g * (o >> 2), x, x + 2 * n_g, acc + o, L->bias + o, 0, 0);
+#endif
+    sums(L->w + WPG * n_g * o, x, acc, L->bias, n_g, o, n_out);
     for (o = 0; o < n_out; ++o)
         q[o] = (float)acc[o] * L->mult[o] + L->b[o];
 }
 
 /* the first layer's input: x * inv_scale in float32, saturated, rounded half away from zero */
-static void quantise_obs(const float *obs, float inv, uint32_t *x, const int n_in, const int n_g)
+static inline uint32_t q16(float v)
+{
+    v = v > 32767.0f ? 32767.0f : (v < -32767.0f ? -32767.0f : v);
+    return (uint32_t)(v >= 0.0f ? (int32_t)(v + 0.5f) : -(int32_t)(0.5f - v)) & 0xFFFFu;
+}
+
+static inline void quantise_obs(const float *obs, float inv, uint32_t *x, const int n_in, const int n_g)
 {
     int i;
-    for (i = 0; i < 2 * n_g; ++i)
+    for (i = 0; i + 1 < n_in; i += 2)
+        x[i >> 1] = q16(obs[i] * inv) | (q16(obs[i + 1] * inv) << 16);
+    if (i < n_in)
+        x[i >> 1] = q16(obs[i] * inv);
+    for (i = (n_in + 1) >> 1; i < 2 * n_g; ++i)
         x[i] = 0;
-    for (i = 0; i < n_in; ++i) {
-        float v = obs[i] * inv;
-        int32_t xq;
-        v = v > 32767.0f ? 32767.0f : (v < -32767.0f ? -32767.0f : v);
-        xq = v >= 0.0f ? (int32_t)(v + 0.5f) : -(int32_t)(0.5f - v);
-        x[i >> 1] |= ((uint32_t)xq & 0xFFFFu) << (16 * (i & 1));
-    }
 }
 #else
 #define MODN_KERNEL "float32"
