@@ -51,6 +51,20 @@ def untrained_bundle(tmp_path_factory):
     return get
 
 
+@pytest.fixture(scope="session")
+def tiny_demo(tmp_path_factory):
+    """One real `modn demo` on the tiny scenario (train -> export -> fly -> report), run once per
+    session for every test that reads it: (folder, the finished process). Read it, never change it."""
+    import subprocess
+    import sys
+
+    out = tmp_path_factory.mktemp("demo") / "d"
+    p = subprocess.run([sys.executable, "-m", "modn", "demo", "--scenario", "tiny", "--time-budget", "15",
+                        "--out", str(out), "--no-progress"], capture_output=True, text=True, timeout=400)
+    assert p.returncode == 0 and (out / "report.html").is_file(), p.stdout[-3000:] + p.stderr[-3000:]
+    return out, p
+
+
 # ---------------------------------------------------------------------------- the two test tiers
 # `pytest -q` runs everything (CI, the README); `pytest -q -m "not slow"` is the inner loop
 # (docs/architecture.md, "Tests"). Both run on two xdist workers (pyproject.toml); tests that
@@ -58,7 +72,7 @@ def untrained_bundle(tmp_path_factory):
 # worker by an xdist group, so a fixture is built once and no two Ray clusters start at once.
 
 #: session fixtures costly enough that every test using one belongs on one worker
-_GROUP_BY_FIXTURE = {"trained_bundle": "trained-bundle"}
+_GROUP_BY_FIXTURE = {"trained_bundle": "trained-bundle", "tiny_demo": "tiny-demo"}
 #: test files that start a local Ray cluster (its ports are fixed by Ray)
 _RAY_FILES = {"test_distributed.py", "test_two_hosts.py"}
 #: an unmarked test slower than this is named at the end of the run: mark it slow, or make it cheaper

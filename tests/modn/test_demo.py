@@ -6,11 +6,8 @@ import pytest
 
 
 @pytest.mark.slow
-def test_demo_trains_exports_and_flies_the_tiny_scenario(tmp_path):
-    out = tmp_path / "demo"
-    p = subprocess.run([sys.executable, "-m", "modn", "demo", "--scenario", "tiny", "--time-budget", "15",
-                        "--out", str(out), "--no-progress"], capture_output=True, text=True, timeout=240)
-    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+def test_demo_trains_exports_and_flies_the_tiny_scenario(tiny_demo):
+    out, p = tiny_demo  # one real demo per session (tests/conftest.py), also read by tests/report/
     assert (out / "run" / "eval.json").is_file() and (out / "bundle" / "manifest.json").is_file()
     assert "passed = True" in p.stdout and "COMPLETED, 2/2 drones home, 0 reserve violations" in p.stdout
 

@@ -196,13 +196,9 @@ def chromium() -> str | None:
     return None
 
 
-@pytest.fixture(scope="module")
-def demo(tmp_path_factory):
-    out = tmp_path_factory.mktemp("demo") / "d"
-    p = subprocess.run([sys.executable, "-m", "modn", "demo", "--scenario", "tiny", "--time-budget", "10",
-                        "--out", str(out), "--no-progress"], capture_output=True, text=True, timeout=400)
-    assert (out / "report.html").is_file(), p.stdout[-3000:] + p.stderr[-3000:]
-    return out, p
+@pytest.fixture
+def demo(tiny_demo):
+    return tiny_demo  # tests/conftest.py: one real demo per session, shared with tests/modn/test_demo.py
 
 
 @pytest.mark.slow
