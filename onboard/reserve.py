@@ -16,10 +16,9 @@ The bound, per drone, at a decision at simulated time t:
 * measured D: energy used since the first decision, from two battery readings (BATTERY_STATUS
   ``energy_consumed``, 100 J steps);
 * predicted Q: the model's energy (``mission.energy.airborne_step_energy``: a hover at the base
-  costs P_H in the air) of each action executed since, each taking one step, plus P_H for the
-  time decisions ran late (intervals longer than a step) — less ``max_rate`` per step of the
-  reading's age (the reading is older than the decision, so the pack may not have drawn all of
-  Q yet: a smaller Q gives a larger, safer r);
+  costs P_H in the air) of each action executed since, each taking one step from its decision,
+  plus P_H for the time decisions ran late (intervals longer than a step), counted up to the
+  instant of the reading (it is older than the decision);
 * r = max(1, (D + E + r0 Q0) / (Q + Q0)): E is the measurement's error budget (two readings'
   resolution and a share of a step's energy for the vehicle's timing), r0 Q0 a prudent prior
  (r0 = 1.25 while fewer than two hover steps of energy have been flown) that dominates only while little has been flown.
@@ -95,18 +94,18 @@ class ReserveEstimator:
 
     Each committed action i starts at its decision t_i and is taken to last one step (or until
     the next decision, if that comes sooner); between its end and the next decision the drone
-    hovers. A reading taken at t_b has seen the energy of every action that ended by t_b and, of
-    one under way, at least its elapsed share at the action's lowest rate: that is Q.
+    hovers. A reading taken at t_b has seen the model energy of every action that ended by t_b and, of
+    one under way, its profile so far (a move flies first, then hovers the rest of the step; the
+    vehicle's delay in starting it is in the error budget): that is Q.
     """
 
     def __init__(self, scenario: Scenario):
         s = self.s = scenario
         self.dt = s.step_seconds
-        self.low_move = min(s.p_forward, s.p_hover)  # a straight move flies, then hovers
         self.t0: float | None = None      # time of the first decision
         self.used0 = 0.0                  # energy used at that decision's reading, plus the hover until it
         self.settled = 0.0                # model energy of the actions older than the window
-        self.recent: list[tuple] = []  # (start t, model energy, lowest rate, highest rate) per action
+        self.recent: list[tuple] = []  # (start t, model energy, share of the step in forward flight)
         self.steps = 0                    # actions committed
         self.overrun = 0.0                # steps lost between decisions (intervals beyond one step)
         self.max_overrun = 0.0
@@ -116,18 +115,22 @@ class ReserveEstimator:
         """Q: the model energy surely drawn by ``t_b`` since the first decision (units)."""
         q = self.settled
         ends = [a[0] for a in self.recent[1:]] + [now]
-        for (start, energy, low, high), nxt in zip(self.recent, ends):
-            q += self._drawn(start, energy, low, high, nxt, t_b)
+        for (start, energy, fly), nxt in zip(self.recent, ends):
+            q += self._drawn(start, energy, fly, nxt, t_b)
         return q
 
-    def _drawn(self, start: float, energy: float, low: float, high: float, nxt: float, t_b: float) -> float:
-        """Energy surely drawn by ``t_b`` of an action decided at ``start`` and followed by the next
-        decision at ``nxt``: within the action at least the larger of its elapsed share at its lowest
-        rate and its whole energy less the part not flown at its highest; then hover until ``nxt``."""
+    def _drawn(self, start: float, energy: float, fly: float, nxt: float, t_b: float) -> float:
+        """Model energy drawn by ``t_b`` of an action decided at ``start`` (``energy`` in all, of which
+        the first ``fly`` of the step is forward flight and the rest even), followed by the next
+        decision at ``nxt``: the action's profile up to its end, then hover until ``nxt``."""
         end = min(start + self.dt, nxt)
         f = min(max((min(t_b, end) - start) / self.dt, 0.0), 1.0)
-        q = max(f * low, energy - (1.0 - f) * high) if f > 0 else 0.0
-        return q + self.s.p_hover * max(0.0, min(t_b, nxt) - (start + self.dt)) / self.dt
+        s = self.s
+        if fly > 0:  # a move: forward flight for ``fly`` of the step, hover for the rest
+            q = s.p_forward * min(f, fly) + (energy - s.p_forward * fly) / max(1.0 - fly, 1e-12) * max(f - fly, 0.0)
+        else:
+            q = energy * f
+        return q + s.p_hover * max(0.0, min(t_b, nxt) - (start + self.dt)) / self.dt
 
     def bound(self, t: float, battery: float, age: float) -> tuple[float, float, float]:
         """(ratio, late share, extra hover steps) for a decision at ``t`` on a battery reading
@@ -160,10 +163,9 @@ class ReserveEstimator:
         a = clip_to_grid(s, pos, np.int64(executed))
         nxt = np.clip(pos + DISPLACEMENT[a], 0, s.grid_size - 1)
         energy = float(airborne_step_energy(s, pos, nxt, a))
-        moves = bool(IS_MOVE[a]) and bool(np.any(nxt != pos))
-        low = self.low_move if moves else s.p_hover
-        high = max(s.p_forward, s.p_hover) if moves else energy  # hover and execute draw evenly
-        self.recent.append((float(t), energy, low, high))
+        steps = int(np.abs(nxt - pos).sum())  # 2: a diagonal flies the whole step, 1: a straight move 1/sqrt(2) of it
+        fly = {2: 1.0, 1: math.sqrt(0.5)}.get(steps, 0.0) if bool(IS_MOVE[a]) else 0.0
+        self.recent.append((float(t), energy, fly))
         if len(self.recent) > WINDOW:  # ended long before any reading that is fresh enough to use
             old = self.recent.pop(0)
             self.settled += self._drawn(*old, self.recent[0][0], math.inf)
