@@ -31,13 +31,19 @@ from mission import Action, Scenario
 from wire.fleetnet import DONE_HZ, encode_done, task_of
 from wire.framing import FrameReader, StreamReader
 from wire.ids import COMPANION_COMPONENT, sysid_of
+from wire.signing import SIGNED_FLAG, load_key, sign_outgoing
 from wire.taskboard import message_name
 
 from .link import Link
+from .peer_check import NEWS, SAME, PeerCheck
 from .transport import drain, open_transport
 
 #: peers unheard this long (simulated s) -> the fleet network is called silent
 SILENT_S = 3.0
+#: FleetLink's default key: the autopilot link's (one key file per companion, docs/security.md)
+SAME_AS_AUTOPILOT = object()
+#: steps of capture without a unit after which our own vehicle shows a task has none left
+EXHAUST_STEPS = 2.5
 
 
 class MissionBoard:
@@ -50,9 +56,19 @@ class MissionBoard:
         self.lengths = [int(v) for v in lengths]
         self.done = np.zeros((s.n_drones, self.count), np.int64)  # per drone, per task: units completed
         self.updated_at: float | None = None
+        self.exhausted: set[int] = set()
         self._remaining: dict[int, int] | None = None
 
     def complete(self) -> bool:
+        return True
+
+    def exhaust(self, task: int) -> bool:
+        """Our own vehicle captured at ``task`` for steps and its payload counted nothing: no
+        units are left there, whatever the totals we heard say (a quarantined peer's work)."""
+        if task in self.exhausted:
+            return False
+        self.exhausted.add(task)
+        self._remaining = None
         return True
 
     def credit(self, drone: int, task: int, total: int) -> bool:
@@ -67,17 +83,21 @@ class MissionBoard:
     def remaining(self) -> dict[int, int]:
         if self._remaining is None:  # read several times per decision, changed a few times per mission
             total = self.done.sum(axis=0)
-            self._remaining = {j: max(0, self.lengths[j] - int(total[j])) for j in range(self.count)}
+            self._remaining = {j: 0 if j in self.exhausted else max(0, self.lengths[j] - int(total[j]))
+                               for j in range(self.count)}
         return self._remaining
 
 
 class OwnProgress:
     """Task units the own vehicle completed, per task, from its image count and our captures."""
 
-    def __init__(self, s: Scenario, task_xy: np.ndarray) -> None:
+    def __init__(self, s: Scenario, task_xy: np.ndarray, board: "MissionBoard | None" = None) -> None:
         self.task_of_cell = {(int(x), int(y)): j for j, (x, y) in enumerate(task_xy)}
         self.slack_s = 0.5 * s.step_seconds
+        self.exhaust_s = EXHAUST_STEPS * s.step_seconds
+        self.board = board
         self.sessions: list[tuple[float, int | None]] = []  # (start, task or None = not capturing)
+        self.session_units = 0  # units credited to the current capture
         self.counted = 0
         self.unattributed = 0
 
@@ -86,6 +106,13 @@ class OwnProgress:
         if not self.sessions or self.sessions[-1][1] != task:
             self.sessions.append((now, task))
             del self.sessions[:-64]
+            self.session_units = 0
+        elif task is not None and self.board is not None and self.session_units == 0 \
+                and now - self.sessions[-1][0] >= self.exhaust_s:
+            # capturing for steps and the payload counted nothing: the task has no units left (a
+            # vehicle completes one per step of capture while any remain, docs/mavlink.md), which
+            # is our own knowledge of work a peer did that we did not hear of or did not trust
+            self.board.exhaust(task)
 
     def update(self, image_count: int, stamp_s: float, board: "MissionBoard", drone: int) -> bool:
         """Credit a rise of the count to the task captured at ``stamp_s``; True if something changed."""
@@ -106,25 +133,40 @@ class OwnProgress:
         if task is None:
             self.unattributed += rise
             return False
+        if self.sessions and self.sessions[-1][1] == task:
+            self.session_units += rise
         limit = board.lengths[task]
         return board.credit(drone, task, min(limit, int(board.done[drone, task]) + rise))
 
 
 class FleetLink:
-    """One companion's end of the fleet network."""
+    """One companion's end of the fleet network.
 
-    def __init__(self, drone: int, s: Scenario, url: str, autopilot: Link, task_xy, lengths, tlog=None) -> None:
+    ``signing_key``: the key that signs what we send and that every frame must be signed with
+    (docs/security.md); by default the autopilot link's (the same key file), ``None`` for none.
+    Every peer's claim goes through :class:`onboard.peer_check.PeerCheck` first, signed or not."""
+
+    def __init__(self, drone: int, s: Scenario, url: str, autopilot: Link, task_xy, lengths, tlog=None,
+                 signing_key=SAME_AS_AUTOPILOT) -> None:
         self.drone, self.s, self.sysid = drone, s, sysid_of(drone)
         self.autopilot, self.clock, self.tlog = autopilot, autopilot.clock, tlog
         self.sock = open_transport(url, "--fleet", reply_all=True)
         self.stats: Counter = Counter()
-        self.reader = FrameReader(None, stats=self.stats)
+        key = autopilot._key if signing_key is SAME_AS_AUTOPILOT else signing_key
+        self._key = load_key(key) if key is not None else None
+        self.reader = FrameReader(self._key, stats=self.stats)
         self.stream = StreamReader(self.reader) if self.sock.stream else None
         self.mav = mavlink2.MAVLink(None, srcSystem=self.sysid, srcComponent=COMPANION_COMPONENT)
+        if self._key is not None:
+            sign_outgoing(self.mav, self._key, link_id=self.sysid & 0xFF)
         task_xy, lengths = np.asarray(task_xy, np.int64), np.asarray(lengths, np.int64)
         self.board = MissionBoard(s, task_xy, lengths)
         autopilot.tasks = self.board  # the world model reads the board from the link, as before
-        self.progress = OwnProgress(s, task_xy)
+        self.progress = OwnProgress(s, task_xy, self.board)
+        self.check = PeerCheck(s, task_xy, lengths, stats=self.stats)
+        # a peer we no longer trust is planned as out of the mission: at home with no energy left
+        self._spent_hj = int(math.ceil(s.battery * s.joules_per_unit / 100.0))
+        self._out: set[int] = set()  # system ids now quarantined
         self.heard_at: dict[int, float] = {}
         self.silent = False
         self._sent_position_ms = -1
@@ -133,6 +175,11 @@ class FleetLink:
         self._next_beat = 0.0
         self._done_sent: list[int] | None = None
         self.unknown_drones: set[int] = set()
+        self.notes: list[str] = []  # lines for the operator, handed out by tick()
+        self._warned: set[str] = set()
+
+    def __repr__(self) -> str:  # never show the key
+        return f"FleetLink(drone={self.drone}, signed={self._key is not None})"
 
     def close(self) -> None:
         self.sock.close()
@@ -144,55 +191,114 @@ class FleetLink:
     def feed(self, data: bytes, addr=None) -> int:
         now = self.clock.now(time.monotonic())
         accepted = 0
-        for frame in (self.stream or self.reader).read(data):
-            if self._accept(frame.msg, now):
+        for frame in (self.stream or self.reader).read(data, self.mav.signing.timestamp):
+            if self._key is not None:  # our signing clock never runs behind what we verified
+                self.mav.signing.timestamp = max(self.mav.signing.timestamp, self.reader.checker.newest)
+            elif frame.raw[2] & SIGNED_FLAG:
+                self._warn("signed", "fleet: peers sign, we have no key: not checked")
+            if self._accept(frame, now):
                 accepted += 1
             if self.tlog is not None:
                 self.tlog.write(frame.raw, now)
         return accepted
 
-    def _accept(self, msg, now: float) -> bool:
+    def _accept(self, frame, now: float) -> bool:
+        msg = frame.msg
         src, comp = msg.get_srcSystem(), msg.get_srcComponent()
         if comp != COMPANION_COMPONENT or src == self.sysid:
             self.stats["foreign"] += 1  # our own echo, a ground station, a vehicle
+            if src == self.sysid and comp == COMPANION_COMPONENT:
+                self.stats["own_id_claimed"] += 1  # someone speaks as us (a twin, a liar)
             return False
         if not 1 <= src <= self.s.n_drones:
             self.stats["unknown_drone"] += 1  # a drone id outside the scenario: never part of the state
             self.unknown_drones.add(src)
             return False
-        v = self.autopilot.vehicles[src]
         kind = msg.get_type()
-        if kind == "HEARTBEAT":
-            pass
-        elif kind == "LOCAL_POSITION_NED":
-            if not all(math.isfinite(c) and abs(c) < 1e5 for c in (msg.x, msg.y, msg.z)):
-                self.stats["invalid_values"] += 1
-                return False
-            if msg.time_boot_ms < v.position_ms:
-                self.stats["stale_values"] += 1  # an older position arriving late never overwrites a newer one
-                return False
-            v.north, v.east, v.down = msg.x, msg.y, msg.z
-            v.position_at, v.position_ms = now, int(msg.time_boot_ms)
-        elif kind == "BATTERY_STATUS":
-            if not 0 <= msg.energy_consumed <= 10_000_000:
-                self.stats["invalid_values"] += 1
-                return False
-            v.energy_consumed_hj = int(msg.energy_consumed)
-            v.battery_remaining_pct = int(msg.battery_remaining)
-            v.battery_at = now
-        elif kind == "NAMED_VALUE_INT":
-            j = task_of(message_name(msg))
-            if j is None or j >= self.board.count or not 0 <= msg.value <= self.board.lengths[j]:
-                self.stats["invalid_values"] += 1
-                return False
-            self.board.credit(src - 1, j, int(msg.value))  # a running total: it never falls
-            self.board.updated_at = now
-        else:
+        handler = self._HANDLERS.get(kind)
+        if handler is None:
             self.stats["ignored"] += 1
             return False
+        if not self.check.frame(src, msg.get_seq(), frame.raw, now):
+            return False  # another sender on this id, or a duplicate (peer_check.py)
+        news = handler(self, src, msg, now)
+        if not news:
+            return False
+        if news is NEWS:
+            self.check.commit()  # only a frame that told something moves its stream (peer_check.py)
         self.heard_at[src] = now
         self.stats[f"rx_{kind.lower()}"] += 1
         return True
+
+    # each handler: False (refused), SAME (a good frame that tells nothing new) or NEWS
+    def _heartbeat(self, src: int, msg, now: float):
+        self._publish(src, now, ())
+        return SAME
+
+    def _position(self, src: int, msg, now: float) -> bool:
+        if not all(math.isfinite(c) and abs(c) < 1e5 for c in (msg.x, msg.y, msg.z)):
+            self.stats["invalid_values"] += 1
+            return False
+        if not self.check.position(src, msg.x, msg.y, msg.z, msg.time_boot_ms, now):
+            return False
+        self._publish(src, now, ("position",))
+        return NEWS
+
+    def _battery(self, src: int, msg, now: float) -> bool:
+        if not 0 <= msg.energy_consumed <= 10_000_000:
+            self.stats["invalid_values"] += 1
+            return False
+        news = self.check.battery(src, int(msg.energy_consumed), int(msg.battery_remaining), now)
+        if news:
+            self._publish(src, now, ("battery",))
+        return news
+
+    def _done(self, src: int, msg, now: float) -> bool:
+        j = task_of(message_name(msg))
+        if j is None or j >= self.board.count or not 0 <= msg.value <= self.board.lengths[j]:
+            self.stats["invalid_values"] += 1
+            return False
+        news = self.check.total(src, j, int(msg.value), now)
+        if news is NEWS:
+            self._publish(src, now, ("total",), task=j)
+        return news
+
+    _HANDLERS = {"HEARTBEAT": _heartbeat, "LOCAL_POSITION_NED": _position, "BATTERY_STATUS": _battery,
+                 "NAMED_VALUE_INT": _done}
+
+    def _publish(self, src: int, now: float, what, task: int | None = None) -> bool:
+        """Copy what the checks trust of ``src`` into the world model's tables; a quarantined
+        peer is shown out of the mission instead (peer_check.py), a released one as checked."""
+        v, t = self.autopilot.vehicles[src], self.check.tracks[src]
+        if not self.check.trusted(src, now):
+            if src not in self._out:
+                self._out.add(src)
+                self.notes.append(f"fleet: drone {src - 1} quarantined: claims impossible")
+            v.north, v.east, v.position_at = 0.0, 0.0, now  # parked at home ...
+            v.energy_consumed_hj, v.battery_at = self._spent_hj, now  # ... with nothing left
+            return True
+        if src in self._out:
+            self._out.discard(src)
+            self.notes.append(f"fleet: drone {src - 1} trusted again")
+            what, task = ("position", "battery", "totals"), None
+        if "position" in what and t.pos is not None:
+            v.north, v.east, v.down = t.pos
+            v.position_at, v.position_ms = t.pos_at, t.pos_ms
+        if "battery" in what and t.energy is not None:
+            v.energy_consumed_hj, v.battery_remaining_pct, v.battery_at = t.energy, t.remaining_pct, t.energy_at
+        if task is not None:
+            self.board.credit(src - 1, task, t.totals[task])
+            self.board.updated_at = now
+        elif "totals" in what:
+            for j, u in enumerate(t.totals):
+                self.board.credit(src - 1, j, u)
+        return True
+
+    def _warn(self, key: str, text: str) -> None:
+        """Once per kind: a half-configured fleet says so (docs/security.md)."""
+        if key not in self._warned:
+            self._warned.add(key)
+            self.notes.append(text)
 
     # ------------------------------------------------------------------ send
     def _send(self, msg, now: float) -> None:
@@ -241,7 +347,15 @@ class FleetLink:
             self._done_sent = totals
             for m in encode_done(int(now * 1000), totals, only=due):
                 self._send(m, now)
-        return self._silence(now)
+        if self._key is not None:
+            if self.stats["unsigned"]:
+                self._warn("unsigned", "fleet: unsigned frames refused: a peer without a key?")
+            if self.stats["bad_signature"]:
+                self._warn("bad_signature", "fleet: wrongly signed frames refused: another key?")
+        note = self._silence(now)
+        if note is None and self.notes:
+            note = self.notes.pop(0)
+        return note
 
     def _silence(self, now: float) -> str | None:
         peers = [k + 1 for k in range(self.s.n_drones) if k != self.drone]

@@ -83,8 +83,15 @@ def _peer(sysid: int):
     return mavlink.MAVLink(None, srcSystem=sysid, srcComponent=191)
 
 
+def _pack(mav, msg) -> bytes:
+    """One frame as a sender packs it: numbered one after the other (onboard/peer_check.py)."""
+    buf = msg.pack(mav)
+    mav.seq = (mav.seq + 1) % 256
+    return buf
+
+
 def test_the_fleet_link_takes_peers_and_refuses_what_cannot_be_true():
-    s = presets.get("tiny")  # 2 drones
+    s = presets.get("tiny")  # 2 drones, 3x3 cells of 20 m: cell (0, 0) is 40 m north, 40 m west of home
     clock = ManualClock()
     own = Link(0, s.n_drones, "udpin:127.0.0.1:0", own_only=True, flag="--autopilot", clock=SimClock(1.0, source=clock))
     hub = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -92,31 +99,39 @@ def test_the_fleet_link_takes_peers_and_refuses_what_cannot_be_true():
     task_xy, lengths = np.array([[0, 0], [0, 2]]), np.array([3, 3])[: s.n_tasks]
     task_xy = task_xy[: s.n_tasks]
     fl = FleetLink(0, s, "udpout:127.0.0.1:%d" % hub.getsockname()[1], own, task_xy, lengths)
+    own.clock.observe(0.0)  # simulated time = the manual clock from here on
     try:
         p = _peer(2)
         good = [p.local_position_ned_encode(1000, 5.0, -5.0, -10.0, 0, 0, 0),
-                p.battery_status_encode(0, 0, 1, 32767, [65535] * 10, -1, -1, 40, 90),
-                p.named_value_int_encode(1000, b"D0", 2)]
+                p.battery_status_encode(0, 0, 1, 32767, [65535] * 10, -1, -1, 40, 90)]
         stranger = _peer(7)
         bad = [p.named_value_int_encode(1000, b"D0", 99),             # more units than the task has
                p.named_value_int_encode(1000, b"D9", 1),              # a task the mission has not
-               p.local_position_ned_encode(900, float("nan"), 0, 0, 0, 0, 0)]
+               p.local_position_ned_encode(900, float("nan"), 0, 0, 0, 0, 0),
+               p.named_value_int_encode(1000, b"D0", 2)]              # units never earned: not at the task
         for m in good + bad:
-            fl.feed(m.pack(p))
-        fl.feed(stranger.named_value_int_encode(1000, b"D0", 3).pack(stranger))  # a drone outside the scenario
+            fl.feed(_pack(p, m))
+        fl.feed(_pack(stranger, stranger.named_value_int_encode(1000, b"D0", 3)))  # a drone outside the scenario
         v = own.vehicles[2]
         assert (v.north, v.east, v.energy_consumed_hj) == (5.0, -5.0, 40)
-        assert fl.board.done[1].tolist()[0] == 2 and fl.board.remaining[0] == 1
+        assert fl.board.done[1].tolist()[0] == 0 and fl.board.remaining[0] == 3
         assert fl.stats["unknown_drone"] == 1 and fl.stats["invalid_values"] == 3
-        assert fl.unknown_drones == {7}
-        fl.feed(p.named_value_int_encode(1001, b"D0", 1).pack(p))  # a running total never falls
+        assert fl.stats["implausible_total"] == 1 and fl.unknown_drones == {7}
+        # the peer flies to task 0's cell (two steps, in time) and captures there for two steps
+        dt = s.step_seconds
+        for i, (north, east) in enumerate([(20.0, -20.0), (40.0, -40.0), (40.0, -40.0), (40.0, -40.0)]):
+            clock.advance(dt)
+            fl.feed(_pack(p, p.local_position_ned_encode(2000 + 1000 * i, north, east, -10.0, 0, 0, 0)))
+        fl.feed(_pack(p, p.named_value_int_encode(6000, b"D0", 2)))
+        assert fl.board.done[1][0] == 2 and fl.board.remaining[0] == 1
+        fl.feed(_pack(p, p.named_value_int_encode(6001, b"D0", 1)))  # a running total never falls
         assert fl.board.done[1][0] == 2
         # the fleet network goes quiet: the last peer state stands, and the link says so once
-        assert fl.tick(0.5) is None
-        assert "silent" in fl.tick(4.5) and fl.tick(5.0) is None
-        assert (v.north, v.east) == (5.0, -5.0)
-        fl.feed(p.heartbeat_encode(18, 8, 0, 0, 4).pack(p))
-        clock.advance(0)
+        t = clock.monotonic()
+        assert fl.tick(t + 0.5) is None
+        assert "silent" in fl.tick(t + 4.5) and fl.tick(t + 5.0) is None
+        assert (v.north, v.east) == (40.0, -40.0)
+        fl.feed(_pack(p, p.heartbeat_encode(18, 8, 0, 0, 4)))
         assert fl.heard_at[2] >= 0
     finally:
         fl.close()
