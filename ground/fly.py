@@ -25,6 +25,7 @@ from mission import MissionEnv, Missions, Scenario, sample_missions
 from mission.errors import InputError
 from wire.address import free_udp_port
 from onboard.runtime import load_bundle
+from onboard.reserve import late_share_exact, ratio_bound_exact
 from onboard.shield import default_margin, shield_actions
 
 from sitl_bridge.endpoints import SitlEndpoints
@@ -43,9 +44,11 @@ def simulate(runtime, s: Scenario, missions: Missions, margin: float, max_steps:
     env = MissionEnv(s, num_envs=1, autoreset=False)
     obs, _ = env.reset(missions=missions)
     vetoes, info, terminated = 0, None, np.zeros(1, bool)
-    for _ in range(max_steps):
+    for step in range(max_steps):
         greedy = runtime.q_fleet(obs)[:, 0, :].argmax(axis=-1)[None]  # (1, K)
-        executed, vetoed = shield_actions(s, env.pos, env.battery, greedy, margin)
+        # the adaptive reserve as the agents keep it, where the measured energy is the model's (onboard/reserve.py)
+        ratio, late = ratio_bound_exact(s, s.battery - env.battery), late_share_exact(s, step)
+        executed, vetoed = shield_actions(s, env.pos, env.battery, greedy, margin, ratio, late)
         vetoes += int(vetoed.sum())
         obs, _, terminated, _, info = env.step(executed)
         if info["ended"][0]:
