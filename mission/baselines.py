@@ -80,9 +80,10 @@ def baseline(s: Scenario, policy: str, missions: int = 1000, seed: int = 0) -> R
     return summarize(s, policy, policy_result(s, m, policy, np.random.default_rng([seed, 1])))
 
 
-#: every yardstick by name: random play, the planner, the proven optimum (small scenarios)
-#: and the proven lower bound (any scenario; see mission/optimum.py)
-POLICIES = ("random", "planner", "optimal", "bound")
+#: every yardstick by name: random play, the planner, multiagent rollout over the planner (one drone
+#: at a time, mission/rollout.py), the proven optimum (small scenarios) and the proven lower bound
+#: (any scenario; see mission/optimum.py)
+POLICIES = ("random", "planner", "rollout", "optimal", "bound")
 
 
 def policy_result(s: Scenario, m: Missions, policy: str, rng: np.random.Generator) -> dict[str, np.ndarray]:
@@ -91,6 +92,10 @@ def policy_result(s: Scenario, m: Missions, policy: str, rng: np.random.Generato
         return run_missions(s, m, random_policy(rng))
     if policy == "planner":
         return run_missions(s, m, planner_policy)
+    if policy == "rollout":
+        from .rollout import rollout_policy
+
+        return run_missions(s, m, rollout_policy(planner_policy))
     if policy in ("optimal", "bound"):
         return optimum.optimal_rollout(s, m) if policy == "optimal" else optimum.bound_result(s, m)
     raise InputError(f"unknown baseline policy {policy!r}; choose one of {', '.join(POLICIES)}")

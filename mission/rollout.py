@@ -1,5 +1,6 @@
 """Fly a batch of missions with a policy: the one rollout every yardstick and evaluation uses
-(random play, the planner, the optimum's witness, greedy evaluation), in one vectorised env."""
+(random play, the planner, the optimum's witness, greedy evaluation), in one vectorised env;
+and multiagent rollout (:func:`rollout_policy`), the yardstick one lookahead above a base policy."""
 from __future__ import annotations
 
 from typing import Callable
@@ -35,3 +36,46 @@ def run_missions(s: Scenario, missions: Missions, policy: Policy) -> dict[str, n
             break
     return {"success": success, "raw_steps": steps, "steps": np.where(success, steps, s.max_steps),
             "energy_used": energy}
+
+
+def _repeat_env(env: MissionEnv, copies: int) -> MissionEnv:
+    """A frozen-slot env holding ``copies`` copies of every mission of ``env`` (mission-major)."""
+    out = MissionEnv(env.scenario, num_envs=env.num_envs * copies, autoreset=False)
+    st = env.get_state()
+    out.set_state({k: (v if k == "rng" else np.repeat(v, copies, axis=0)) for k, v in st.items()})
+    return out
+
+
+def _finish_cost(env: MissionEnv, first: np.ndarray, base: Policy) -> np.ndarray:
+    """Steps at which each slot's mission ends when it takes the joint action ``first`` now and
+    ``base`` afterwards (failures and the step cap count max_steps + 1)."""
+    s = env.scenario
+    cost = np.full(env.num_envs, s.max_steps + 1, np.int64)
+    actions = first
+    while env.active.any():
+        _, _, _, _, info = env.step(actions)
+        done = info["ended"] & info["success"]
+        cost[done] = info["steps"][done]
+        actions = base(env)
+    return cost
+
+
+def rollout_policy(base: Policy) -> Policy:
+    """Multiagent rollout over ``base`` (Bertsekas 2021): drones choose one at a time; drone k tries
+    every action, with drones < k on their choices and drones > k on ``base``, each candidate
+    finished by ``base`` to the end; the fewest steps win, ties keep ``base``'s own action, so the
+    result never does worse than ``base`` on a deterministic world."""
+    def act(env: MissionEnv) -> np.ndarray:
+        from .grid import N_ACTIONS
+
+        chosen = base(env).copy()                                   # (E, K)
+        E, K = chosen.shape
+        for k in range(K):
+            trial = np.repeat(chosen, N_ACTIONS, axis=0)            # (E * A, K), mission-major
+            trial[:, k] = np.tile(np.arange(N_ACTIONS), E)
+            cost = _finish_cost(_repeat_env(env, N_ACTIONS), trial, base).reshape(E, N_ACTIONS)
+            keep = cost[np.arange(E), chosen[:, k]]
+            best = cost.argmin(axis=1)
+            chosen[:, k] = np.where(cost[np.arange(E), best] < keep, best, chosen[:, k])
+        return chosen
+    return act

@@ -1,5 +1,5 @@
-"""Greedy evaluation on fixed held-out missions, beside random play, the planner and the optimum
-(or its proven lower bound).
+"""Greedy evaluation on fixed held-out missions, beside random play, the planner, multiagent rollout
+over the planner and the optimum (or its proven lower bound).
 
 The held-out missions come from :data:`EVAL_SEED`, a seed sequence no integer training
 seed can equal, so a policy is never judged on missions it trained on (for scenarios
@@ -13,6 +13,7 @@ import torch
 from mission import MissionEnv, Scenario, sample_missions
 from mission import optimum
 from mission.baselines import Policy, random_policy, planner_policy, run_missions, summarize
+from mission.rollout import rollout_policy
 from mission.errors import InputError
 
 from .qnet import StackedQNet
@@ -49,13 +50,14 @@ def report_dict(report) -> dict:
 
 
 def baseline_reports(s: Scenario, n: int) -> dict[str, dict]:
-    """Random play, the planner, the proven lower bound and, where it can be computed, the
+    """Random play, the planner, rollout over the planner, the proven lower bound and, where it can be computed, the
     exact optimum (docs/optimum.md), all on the held-out missions."""
     m = eval_missions(s, n)
     rng = np.random.default_rng([EVAL_SEED[0], EVAL_SEED[1], 1])
     out = {
         "random": report_dict(summarize(s, "random", run_missions(s, m, random_policy(rng)))),
         "planner": report_dict(summarize(s, "planner", run_missions(s, m, planner_policy))),
+        "rollout": report_dict(summarize(s, "rollout", run_missions(s, m, rollout_policy(planner_policy)))),
         "bound": report_dict(summarize(s, "bound", optimum.bound_result(s, m))),
     }
     try:

@@ -22,6 +22,8 @@ from mission.errors import InputError
 
 
 AUGMENT = ("off", "tasks", "mirror", "both", "auto")
+METHODS = ("dqn", "dagger")
+EXPERTS = ("optimum", "planner")
 PRECISIONS = ("fp32", "bf16")
 
 
@@ -34,6 +36,12 @@ class Hyper:
     """One DQN per drone, trained as a stacked ensemble on E parallel missions."""
 
     seed: int = _h(0, "seed of network init, exploration, replay sampling and training missions")
+    method: str = _h("dqn", "dqn (the paper's reinforcement learning) or dagger (imitate --expert on the states the "
+                            "networks reach themselves; docs/trainer.md)")
+    expert: str = _h("optimum", "dagger's teacher: optimum (the exact optimum re-solved from every state; small "
+                                "scenarios) or planner (any scenario, at best the planner's steps)")
+    expert_decay: float = _h(20_000.0, "dagger: collected transitions over which the share of drone steps the expert "
+                                       "flies falls linearly from 1 to 0 (the networks fly the rest)")
     num_envs: int = _h(1, "E: parallel missions collected in one vectorised step")
     replay_ratio: float = _h(1.0, "gradient steps per collected transition (1 with E=1 is the paper's loop)")
     gamma: float = _h(0.9, "discount factor")
@@ -98,6 +106,12 @@ class Hyper:
             fail("mask_explore", "must be true or false")
         if not self.lr_half_life >= 0:
             fail("lr_half_life", "must be >= 0 (0 = constant)")
+        if self.method not in METHODS:
+            fail("method", f"must be one of {', '.join(METHODS)}")
+        if self.expert not in EXPERTS:
+            fail("expert", f"must be one of {', '.join(EXPERTS)}")
+        if not self.expert_decay >= 0:
+            fail("expert_decay", "must be >= 0")
         if self.augment not in AUGMENT:
             fail("augment", f"must be one of {', '.join(AUGMENT)}")
         if self.precision not in PRECISIONS:
@@ -154,6 +168,14 @@ PROFILES["wide"] = dataclasses.replace(PROFILES["fast"], hidden=(128, 128), batc
                                        target_sync=1000)
 
 
+# learning from the optimum (DAgger; docs/trainer.md, "Learning from the optimum"): the default of modn train
+PROFILES["imitate"] = dataclasses.replace(PROFILES["fast"], method="dagger", expert="optimum", replay_ratio=1.0,
+                                          hidden=(128, 128), eps_start=0.05, eps_decay=0.0, eps_floor=0.05,
+                                          buffer_size=200_000, augment="off")
+#: the profile of modn train when --profile is not given
+DEFAULT_PROFILE = "imitate"
+
+
 # ---------------------------------------------------------------------- argparse
 def _parse_hidden(text: str) -> tuple[int, ...]:
     try:
@@ -198,5 +220,5 @@ def given_hyper(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def hyper_from_args(args: argparse.Namespace) -> Hyper:
-    base = PROFILES[args.profile or "fast"]
+    base = PROFILES[args.profile or DEFAULT_PROFILE]
     return dataclasses.replace(base, **given_hyper(args))

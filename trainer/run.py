@@ -104,6 +104,23 @@ def _check_resume_hyper(saved: Hyper, given: dict) -> Hyper:
     return dataclasses.replace(saved, **changed)
 
 
+def check_method(scenario: Scenario, hyper: Hyper) -> None:
+    """Raise InputError (naming the alternative) where the method's expert cannot handle ``scenario``."""
+    if hyper.method == "dagger" and hyper.expert == "optimum":
+        from mission.expert import check_expert
+
+        check_expert(scenario)
+
+
+def make_trainer(scenario: Scenario, hyper: Hyper):
+    """The learner of ``hyper.method``: DQN, or DAgger against ``hyper.expert`` (trainer/imitate.py)."""
+    if hyper.method == "dagger":
+        from .imitate import ImitationTrainer
+
+        return ImitationTrainer(scenario, hyper)
+    return DQNTrainer(scenario, hyper)
+
+
 def train(run_dir: str | os.PathLike, scenario: Scenario | None, hyper: Hyper | None, budget: Budget,
           resume: bool = False, given_hyper: dict | None = None, progress: bool = True, tensorboard: bool = False) -> dict:
     """Train (or resume) a run; returns a summary dict. See the module doc for the layout.
@@ -121,13 +138,14 @@ def train(run_dir: str | os.PathLike, scenario: Scenario | None, hyper: Hyper | 
             raise ValueError("a new run needs a scenario and hyperparameters")
         if ckpt_file.exists():
             raise InputError(f"{run_dir} already holds a training run; use --resume to continue it or choose another --out")
+        check_method(scenario, hyper)  # an expert that cannot teach this scenario refuses before anything is written
         (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
         write_json(run_dir / "config.json", {"scenario": scenario.to_dict(), "hyper": hyper.to_dict(),
                                              "budget": dataclasses.asdict(budget),
                                              "versions": versions(), "command": sys.argv[1:]})
         ckpt = None
 
-    trainer = DQNTrainer(scenario, hyper)
+    trainer = make_trainer(scenario, hyper)
     window = EpisodeWindow()
     best = BestSnapshot(hyper.keep_best)
     wall_before, last_eval = 0.0, None

@@ -1,4 +1,5 @@
-"""Random play, the simple planner, the proven optimum or the proven lower bound on a scenario:
+"""Random play, the simple planner, multiagent rollout over the planner, the proven optimum or the
+proven lower bound on a scenario:
 the yardsticks for every learned result (docs/optimum.md).
 
 Prints success rate, mean and median steps (failed missions count the step cap) and the
@@ -14,9 +15,12 @@ from modn.scenario_args import add_scenario_args, scenario_from_args
 
 def add_arguments(p) -> None:
     add_scenario_args(p)
-    p.add_argument("--policy", choices=["random", "planner", "optimal", "bound"], default="planner",
-                   help="which baseline: random play, the planner, the exact optimum (small scenarios only, e.g. 5x5 "
-                        "with K = 4) or a proven lower bound (any scenario) (default: planner)")
+    from mission.baselines import POLICIES
+
+    p.add_argument("--policy", choices=POLICIES, default="planner",
+                   help="which baseline: random play, the planner, rollout (multiagent rollout over the planner: each "
+                        "drone in turn takes the action whose planner-finished mission ends soonest), the exact optimum "
+                        "(small scenarios only, e.g. 5x5 with K = 4) or a proven lower bound (any scenario) (default: planner)")
     p.add_argument("--missions", type=int, default=1000, help="number of missions (default: 1000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the missions and of random play (default: 0)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")

@@ -136,6 +136,8 @@ def format_eval(ev: dict) -> str:
             "| policy | success | mean steps | median steps | energy used / drone |", "|---|---:|---:|---:|---:|"]
     b = ev["baselines"]
     named = [("learned (greedy)", ev), ("random", b["random"]), ("planner", b["planner"])]
+    if "rollout" in b:  # runs before this yardstick was added have none
+        named.append(("rollout over the planner", b["rollout"]))
     named += [(label, b[key]) for key, label in (("optimal", "optimum (proven)"), ("bound", "lower bound (no policy beats it)"))
               if key in b]
     for name, r in named:

@@ -24,7 +24,7 @@ def test_train_evaluate_plot_smoke(tmp_path, capsys):
 
     assert main(["evaluate", str(run), "--missions", "5", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
-    assert doc["missions"] == 5 and set(doc["baselines"]) == {"random", "planner", "optimal", "bound"}
+    assert doc["missions"] == 5 and set(doc["baselines"]) == {"random", "planner", "rollout", "optimal", "bound"}
 
     other = tmp_path / "other"
     assert main(["train", "--scenario", "tiny", "--time-budget", "1", "--out", str(other), *FAST]) == 0

@@ -12,8 +12,9 @@ def _rep(steps):
 
 def test_baseline_reports_carry_optimum_where_solvable_and_bound_always():
     small = baseline_reports(presets.get("paper-random"), 20)
-    assert {"random", "planner", "optimal", "bound"} == set(small)
-    assert small["bound"]["mean_steps"] <= small["optimal"]["mean_steps"] <= small["planner"]["mean_steps"]
+    assert {"random", "planner", "rollout", "optimal", "bound"} == set(small)
+    assert small["bound"]["mean_steps"] <= small["optimal"]["mean_steps"] <= small["rollout"]["mean_steps"] \
+        <= small["planner"]["mean_steps"]
     large = baseline_reports(presets.get("grid-6"), 5)
     assert "optimal" not in large and large["bound"]["mean_steps"] <= large["planner"]["mean_steps"]
 

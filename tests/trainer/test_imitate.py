@@ -1,0 +1,80 @@
+"""DAgger against the optimum expert (trainer/imitate.py): it learns the optimum, resumes bit for bit,
+and a scenario its expert cannot teach is refused before anything is written."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from mission import presets
+from mission.errors import InputError
+from trainer.checkpoint import load_checkpoint
+from trainer.hyper import PROFILES
+from trainer.imitate import Demonstrations, ImitationTrainer
+from trainer.run import Budget, train
+
+TINY = presets.get("tiny")
+HYPER = dataclasses.replace(PROFILES["imitate"], num_envs=4, batch_size=16, psi=2, buffer_size=2000, window=5,
+                            eval_missions=8, final_eval_missions=8, eval_every_s=1e9, checkpoint_every_s=1e9,
+                            hidden=(32, 32), expert_decay=400.0)
+
+
+def test_dagger_learns_the_optimum_of_paper_fixed_quickly(tmp_path):
+    h = dataclasses.replace(HYPER, num_envs=16, batch_size=128, hidden=(64, 64), replay_ratio=0.5, expert_decay=2000.0,
+                            eval_missions=1, final_eval_missions=1)
+    summary = train(tmp_path / "r", presets.get("paper-fixed"), h, Budget(env_steps=6000), progress=False)
+    assert summary["eval"]["success_rate"] == 1.0 and summary["eval"]["mean_steps"] == 8.0  # the optimum
+
+
+def test_labels_are_the_experts_and_the_expert_share_falls_to_zero():
+    tr = ImitationTrainer(TINY, HYPER)
+    assert tr.beta == 1.0
+    expert = tr.expert.actions(tr.env)
+    tr.step()
+    np.testing.assert_array_equal(tr.data.labels[:4], expert)  # the state before the step, the expert's actions
+    tr.transitions = 400
+    assert tr.beta == 0.0
+
+
+def test_demonstrations_ring_wraps_and_round_trips():
+    d = Demonstrations(5, 2, 3)
+    for i in range(7):
+        d.add(np.full((1, 2), i, np.float32), np.full((1, 3), i % 10))
+    assert d.size == 5 and d.pos == 2 and sorted(d.obs[:, 0].tolist()) == [2, 3, 4, 5, 6]
+    obs, labels = d.sample(32, np.random.default_rng(0))
+    assert obs.shape == (32, 2) and labels.shape == (3, 32) and (labels == obs[:, 0].astype(int)).all()
+    e = Demonstrations(5, 2, 3)
+    e.load_state(d.state())
+    np.testing.assert_array_equal(e.obs, d.obs)
+    assert (e.pos, e.size) == (d.pos, d.size)
+
+
+@pytest.mark.slow
+def test_dagger_resume_is_exact(tmp_path):
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    train(straight, TINY, HYPER, Budget(env_steps=800), progress=False)
+    train(split, TINY, HYPER, Budget(env_steps=400), progress=False)
+    train(split, None, None, Budget(env_steps=800), resume=True, progress=False)
+    a = load_checkpoint(straight, with_train_state=True)
+    b = load_checkpoint(split, with_train_state=True)
+    assert a.provenance["updates"] == b.provenance["updates"] > 0
+    for k, v in a.train_state["policy"].items():
+        torch.testing.assert_close(v, b.train_state["policy"][k], rtol=0, atol=0)
+    torch.testing.assert_close(a.train_state["demonstrations"]["obs"], b.train_state["demonstrations"]["obs"], rtol=0, atol=0)
+
+
+def test_an_expert_that_cannot_teach_the_scenario_refuses_before_writing(tmp_path):
+    with pytest.raises(InputError, match="--expert planner"):
+        train(tmp_path / "r", presets.get("grid-8"), HYPER, Budget(env_steps=10), progress=False)
+    assert not (tmp_path / "r").exists()
+
+
+def test_modn_train_names_the_alternative_and_exits_2(tmp_path, capsys):
+    from modn.cli import main
+
+    with pytest.raises(SystemExit) as stop:
+        main(["train", "--scenario", "density-6", "--steps", "10", "--out", str(tmp_path / "r"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and "--expert planner" in err and "--profile fast" in err and not (tmp_path / "r").exists()
