@@ -163,7 +163,7 @@ def _fly_processes(plan: _Plan, signing_key: bytes | None, gcs) -> dict:
     try:
         run.key_file = _write_key(logs, signing_key)
         (logs / "mission.json").write_text(plan.missions.to_json(s))  # what was flown (replay, plot-flight read it)
-        outs, agent_links = _open_links(plan, run, gcs)
+        outs, agent_links = _open_links(plan, run, gcs, signing_key)
         _spawn_agents(plan, run, agent_links)
         run.fleet = Fleet(s, plan.missions, seed=plan.cfg.seed, speed=plan.cfg.speed, outs=outs,
                           faults=plan.cfg.faults, signing_key=signing_key).start()
@@ -197,7 +197,7 @@ def _write_key(logs: Path, signing_key: bytes | None) -> Path | None:
     return key_file
 
 
-def _open_links(plan: _Plan, run: _Processes, gcs) -> tuple[list, list[list[str]]]:
+def _open_links(plan: _Plan, run: _Processes, gcs, signing_key: bytes | None = None) -> tuple[list, list[list[str]]]:
     """Where the fleet sends (``outs``) and each companion's link flags: the fleet's one radio
     network, or each vehicle's own endpoint plus the fleet network (``run.endpoints``)."""
     s, logs = plan.s, plan.logs
@@ -207,7 +207,8 @@ def _open_links(plan: _Plan, run: _Processes, gcs) -> tuple[list, list[list[str]
         return outs, [["--connect", f"udpin:127.0.0.1:{p}"] for p in ports]
     for name in [f"drone{k}.tlog" for k in range(s.n_drones)] + ["fleet.tlog"]:
         (logs / name).unlink(missing_ok=True)
-    run.endpoints = SitlEndpoints(plan.cfg.link, s.n_drones, ports, gcs=gcs, tlog_path=logs / "fleet.tlog").start()
+    run.endpoints = SitlEndpoints(plan.cfg.link, s.n_drones, ports, gcs=gcs, tlog_path=logs / "fleet.tlog",
+                                  key=signing_key).start()  # the fleet network's hub checks and counts too
     links = [["--autopilot", url, "--fleet", run.endpoints.fleet_url(), "--mission", str(logs / "mission.json"),
               "--tlog", str(logs / f"drone{k}.tlog")] for k, url in enumerate(run.endpoints.vehicle_urls())]
     return [run.endpoints.address], links

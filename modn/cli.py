@@ -22,6 +22,7 @@ COMMANDS = {
     "sweep": ("sweep", "a grid over scenario fields or hyperparameters, like a study"),
     "figures": ("figures", "render a reproduced study's figures from its results.json"),
     "export": ("export", "export a training run to a self-describing bundle"),
+    "distill": ("distill", "a small student network per drone from a bundle's, gated on mission quality"),
     "bench": ("bench", "inference latency and energy against the battery budget"),
     "sitl": ("sitl", "run a simulated MAVLink fleet on loopback"),
     "onboard": ("onboard", "fly one drone's policy over MAVLink (companion computer)"),
@@ -30,6 +31,7 @@ COMMANDS = {
     "report": ("report", "one self-contained HTML page of a run, demo, bundle, benchmark or study folder"),
     "replay": ("replay", "rebuild a companion's decisions from its tlog and check them"),
     "plot-flight": ("plot_flight", "draw a flight's paths, batteries and task progress from its logs"),
+    "keygen": ("keygen", "a new MAVLink 2 signing key file (32 random bytes, mode 0600)"),
 }
 
 

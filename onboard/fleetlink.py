@@ -31,7 +31,7 @@ from mission import Action, Scenario
 from wire.fleetnet import DONE_HZ, encode_done, task_of
 from wire.framing import FrameReader, StreamReader
 from wire.ids import COMPANION_COMPONENT, sysid_of
-from wire.signing import SIGNED_FLAG, load_key, sign_outgoing
+from wire.signing import SIGNED_FLAG, carries_key, load_key, sign_outgoing
 from wire.taskboard import message_name
 
 from .link import Link
@@ -147,7 +147,9 @@ class FleetLink:
     Every peer's claim goes through :class:`onboard.peer_check.PeerCheck` first, signed or not."""
 
     def __init__(self, drone: int, s: Scenario, url: str, autopilot: Link, task_xy, lengths, tlog=None,
-                 signing_key=SAME_AS_AUTOPILOT) -> None:
+                 signing_key=SAME_AS_AUTOPILOT, warn=None) -> None:
+        """``warn(text)``: also tell a person (the CLI's stderr) what the operator's lines say of a
+        half-configured fleet."""
         self.drone, self.s, self.sysid = drone, s, sysid_of(drone)
         self.autopilot, self.clock, self.tlog = autopilot, autopilot.clock, tlog
         self.sock = open_transport(url, "--fleet", reply_all=True)
@@ -177,6 +179,7 @@ class FleetLink:
         self.unknown_drones: set[int] = set()
         self.notes: list[str] = []  # lines for the operator, handed out by tick()
         self._warned: set[str] = set()
+        self.warn = warn
 
     def __repr__(self) -> str:  # never show the key
         return f"FleetLink(drone={self.drone}, signed={self._key is not None})"
@@ -198,7 +201,7 @@ class FleetLink:
                 self._warn("signed", "fleet: peers sign, we have no key: not checked")
             if self._accept(frame, now):
                 accepted += 1
-            if self.tlog is not None:
+            if self.tlog is not None and not carries_key(frame.raw):
                 self.tlog.write(frame.raw, now)
         return accepted
 
@@ -299,6 +302,8 @@ class FleetLink:
         if key not in self._warned:
             self._warned.add(key)
             self.notes.append(text)
+            if self.warn is not None:
+                self.warn(text)
 
     # ------------------------------------------------------------------ send
     def _send(self, msg, now: float) -> None:

@@ -14,7 +14,6 @@ frames into typed telemetry and the task board, and sends.
 from __future__ import annotations
 
 import math
-import socket
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -25,7 +24,8 @@ from mission.errors import InputError
 from wire.address import Kind, parse_address
 from wire.framing import FrameReader, StreamReader
 from wire.ids import COMPANION_COMPONENT, MAX_VEHICLES, POSITION_ONLY_MASK, VEHICLE_COMPONENT, sysid_of
-from wire.signing import load_key, sign_outgoing
+from wire.signing import carries_key, load_key, sign_outgoing
+from wire.sockets import udp_socket
 from wire.taskboard import TaskBoard, message_name
 
 from .clock import SimClock
@@ -91,10 +91,10 @@ class Link:
         elif own_only:  # any kind of address: serial, TCP, UDP either way
             self.sock = open_transport(url, flag)
         else:
-            host, port = parse_url(url)
-            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            self.sock.bind((host, port))
-            self.sock.setblocking(False)
+            try:
+                self.sock = udp_socket(parse_url(url))
+            except OSError as exc:  # the port is taken, the address is not ours
+                raise InputError(f"{flag} {url}: {exc.strerror}") from None
         self.address = self.sock.getsockname()
         self.peer: tuple[str, int] | None = None  # where our vehicle's valid frames come from
         self.mav = mavlink2.MAVLink(None, srcSystem=self.sysid, srcComponent=COMPANION_COMPONENT)
@@ -134,7 +134,7 @@ class Link:
                 self.mav.signing.timestamp = max(self.mav.signing.timestamp, self.reader.checker.newest)
             if self._accept(frame.msg, addr, now_wall):
                 accepted += 1
-            if self.tlog is not None:
+            if self.tlog is not None and not carries_key(frame.raw):  # SETUP_SIGNING: never a key in a log
                 self.tlog.write(frame.raw, self.clock.now(now_wall))
         return accepted
 
@@ -230,7 +230,7 @@ class Link:
         except OSError:  # BlockingIOError included: a full serial or TCP buffer drops, as a radio does
             self.stats["tx_errors"] += 1
             return False
-        if self.tlog is not None:
+        if self.tlog is not None and not carries_key(buf):
             self.tlog.write(buf, self.clock.now() if at is None else at)
         self.stats[f"tx_{msg.get_type().lower()}"] += 1
         return True

@@ -34,6 +34,8 @@ from collections import Counter
 from pymavlink.dialects.v20 import common as mavlink
 
 from wire.framing import frame_length, frame_route, pack_datagrams, split_frames
+from wire.signing import carries_key
+from wire.sockets import FLEET_BUFFER_BYTES, tcp_ready, tcp_server, udp_socket
 
 #: what the fleet sends that no stock ArduCopter does (docs/mavlink.md, "Task progress")
 NOT_STOCK = frozenset({mavlink.MAVLINK_MSG_ID_NAMED_VALUE_INT})
@@ -41,11 +43,7 @@ MAX_PEERS = 64
 
 
 def _udp(bind=("127.0.0.1", 0)) -> socket.socket:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(bind)
-    s.setblocking(False)
-    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-    return s
+    return udp_socket(bind, buffer_bytes=FLEET_BUFFER_BYTES)
 
 
 class _Splitter:
@@ -150,11 +148,7 @@ class TcpEndpoint:
     kind = "tcp"
 
     def __init__(self, host: str = "127.0.0.1", port: int = 0) -> None:
-        self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.server.bind((host, port))
-        self.server.listen(2)
-        self.server.setblocking(False)
+        self.server = tcp_server(host, port)
         self.client: socket.socket | None = None
         self.split = _Splitter()
         self.stats: Counter = Counter()
@@ -192,9 +186,7 @@ class TcpEndpoint:
             try:
                 conn, _ = self.server.accept()
                 self._drop_client()
-                conn.setblocking(False)
-                conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-                self.client = conn
+                self.client = tcp_ready(conn)
             except OSError:
                 pass
         if self.client is None or self.client not in ready:
@@ -299,7 +291,8 @@ class VehicleRouter:
         if self.tlog is not None:
             t = None if self.now is None else self.now()
             for f in frames:
-                self.tlog.write(f, t)
+                if not carries_key(f):  # SETUP_SIGNING holds a key in clear: never in a log
+                    self.tlog.write(f, t)
 
     def _to_gcs(self, frames: list[bytes]) -> None:
         if self.gcs is None or not frames:
@@ -374,14 +367,27 @@ class VehicleRouter:
 
 
 class FleetNetwork:
-    """The fleet network: every datagram to every other address heard (a broadcast radio)."""
+    """The fleet network: every datagram to every other address heard (a broadcast radio).
 
-    def __init__(self, sock=None, bind=("127.0.0.1", 0), tlog=None, now=None, gcs=None) -> None:
+    ``key``: the fleet's signing key. A radio forwards what it hears whatever it is (each
+    companion checks, docs/security.md), but with a key the hub checks every frame too (its
+    own streams, verify then record) and counts by verdict and sender address, so a station
+    that sends unsigned or wrongly signed frames -- a companion started without the key, or
+    with another -- is named once on ``warn`` (the CLI's stderr) instead of flying blind."""
+
+    def __init__(self, sock=None, bind=("127.0.0.1", 0), tlog=None, now=None, gcs=None, key=None,
+                 warn=None) -> None:
         self.sock = sock if sock is not None else _udp(bind)
         self.peers: list = []
         self.tlog, self.now = tlog, now
         self.gcs = tuple(gcs) if gcs is not None else None
         self.stats: Counter = Counter()
+        self.checker = None
+        if key is not None:
+            from wire.signing import SignatureChecker
+
+            self.checker = SignatureChecker(key)
+        self.warn, self.warned = warn, set()
 
     @property
     def address(self) -> tuple[str, int]:
@@ -399,6 +405,8 @@ class FleetNetwork:
             except OSError:
                 continue
             self.stats["datagrams"] += 1
+            if self.checker is not None:
+                self._watch(data, addr)
             if addr not in self.peers:
                 if len(self.peers) >= MAX_PEERS:
                     self.stats["refused_peers"] += 1
@@ -418,7 +426,20 @@ class FleetNetwork:
             if self.tlog is not None:
                 t = None if self.now is None else self.now()
                 for f in split_frames(data):
-                    self.tlog.write(f, t)
+                    if not carries_key(f):
+                        self.tlog.write(f, t)
+
+    def _watch(self, data: bytes, addr) -> None:
+        from wire.signing import signing_timestamp
+
+        for f in split_frames(data):
+            verdict = self.checker.verdict(f, signing_timestamp()).value
+            self.stats[f"signing_{verdict}"] += 1
+            if verdict in ("unsigned", "bad_signature") and (addr, verdict) not in self.warned:
+                self.warned.add((addr, verdict))
+                if self.warn is not None:
+                    self.warn(f"fleet network: {verdict.replace('_', ' ')} frames from {addr[0]}:{addr[1]} "
+                              "(a station without the fleet's signing key, or with another); its peers refuse them")
 
     def close(self) -> None:
         self.sock.close()
@@ -476,12 +497,12 @@ class SitlEndpoints:
 
     def __init__(self, kind: str, n: int, companion_ports: list[int] | None = None,
                  fleet_net: tuple[str, int] = ("127.0.0.1", 0), gcs: tuple[str, int] | None = None,
-                 tlog_path=None) -> None:
+                 tlog_path=None, key: bytes | None = None, warn=None) -> None:
         from wire.tlog import TlogWriter
 
         self.tlog = TlogWriter(tlog_path) if tlog_path is not None else None
         self.router = VehicleRouter(("0.0.0.0", 0), make_endpoints(kind, n, companion_ports), gcs=gcs, tlog=self.tlog)
-        self.hub = FleetNetwork(bind=fleet_net, tlog=self.tlog, gcs=gcs)
+        self.hub = FleetNetwork(bind=fleet_net, tlog=self.tlog, gcs=gcs, key=key, warn=warn)
         self.thread = RouterThread(self.router, self.hub)
 
     def start(self) -> "SitlEndpoints":

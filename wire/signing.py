@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import stat
 import time
 from collections import Counter
 from enum import Enum
@@ -39,17 +40,18 @@ def signing_timestamp(unix_s: float | None = None) -> int:
     return int((max(t, SIGNING_EPOCH_UNIX) - SIGNING_EPOCH_UNIX) * TICKS_PER_SECOND)
 
 
-def load_key(key: bytes | str | Path, what: str = "signing key") -> bytes:
+def load_key(key: bytes | str | Path, what: str = "signing key", flag: str | None = None) -> bytes:
     """A 32-byte key: the bytes themselves, or the path of a file holding 32 raw bytes or
-    64 hex digits (surrounding whitespace allowed). The key is never printed."""
+    64 hex digits (surrounding whitespace allowed). As ssh does with its private keys, a file
+    that its group or others may read or write is refused (``chmod 600`` it; ``modn keygen``
+    writes it so). Every refusal is one line naming the file (and ``flag``, if given); the key
+    itself is never printed."""
+    where = f"{flag}: " if flag else ""
     if isinstance(key, (bytes, bytearray)):
         if len(key) != KEY_BYTES:
-            raise InputError(f"a MAVLink {what} is {KEY_BYTES} bytes, got {len(key)} bytes")
+            raise InputError(f"{where}a MAVLink {what} is {KEY_BYTES} bytes, got {len(key)} bytes")
         return bytes(key)
-    try:
-        raw = Path(key).read_bytes()
-    except OSError as exc:
-        raise InputError(f"cannot read {what} file {key}: {exc.strerror}") from None
+    raw = _read_private(Path(key), what, where)
     if len(raw) == KEY_BYTES:
         return raw
     try:
@@ -57,8 +59,52 @@ def load_key(key: bytes | str | Path, what: str = "signing key") -> bytes:
     except (UnicodeDecodeError, ValueError):
         decoded = b""
     if len(decoded) != KEY_BYTES:
-        raise InputError(f"{what} file {key}: expected 32 raw bytes or 64 hex digits, found {len(raw)} bytes")
+        raise InputError(f"{where}{what} file {key}: expected 32 raw bytes or 64 hex digits, found {len(raw)} bytes")
     return decoded
+
+
+def _read_private(path: Path, what: str, where: str) -> bytes:
+    """The bytes of a key file only its owner may use (read through one descriptor, so the mode
+    checked is the mode of the file read)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError as exc:
+        raise InputError(f"{where}cannot read {what} file {path}: {exc.strerror}") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise InputError(f"{where}{what} file {path}: not a regular file")
+        if st.st_mode & 0o077:
+            raise InputError(f"{where}{what} file {path} is open to group or others (mode {st.st_mode & 0o777:o}): "
+                             f"chmod 600 {path}, as ssh asks of its keys")
+        try:
+            return os.read(fd, 4096)
+        except OSError as exc:
+            raise InputError(f"{where}cannot read {what} file {path}: {exc.strerror}") from None
+    finally:
+        os.close(fd)
+
+
+def write_key(path: str | Path, key: bytes) -> None:
+    """Write a new key file readable by its owner only (mode 0600 from its creation: never an
+    instant readable by others); an existing file is never overwritten."""
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except FileExistsError:
+        raise InputError(f"--out {path}: exists; a key is never overwritten (remove it first)") from None
+    except OSError as exc:
+        raise InputError(f"--out {path}: cannot create it: {exc.strerror}") from None
+    with os.fdopen(fd, "wb") as f:
+        f.write(load_key(key))
+        os.fchmod(f.fileno(), 0o600)  # whatever the umask
+
+
+def carries_key(raw) -> bool:
+    """Whether a whole frame is SETUP_SIGNING (message 256), which holds a secret key in clear:
+    tlog writers leave it out, so a key never lands in a log."""
+    # MAVLink 1 cannot carry a message id above 255
+    return len(raw) > 9 and raw[0] == mavlink.PROTOCOL_MARKER_V2 and \
+        (raw[7] | raw[8] << 8 | raw[9] << 16) == mavlink.MAVLINK_MSG_ID_SETUP_SIGNING
 
 
 def random_key() -> bytes:

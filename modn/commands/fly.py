@@ -22,6 +22,9 @@ def add_arguments(p) -> None:
                    help="fly this mission file instead ({'scenario': ..., 'tasks': [{'cell': [x, y], 'length': n}]})")
     add_flags(p, FlySettings)  # --seed, --speed, --faults, --max-steps, --margin, --timeout, --link (ground/fly_settings.py)
     p.add_argument("--sign", action="store_true", help="sign every MAVLink frame with a fresh random 32-byte key")
+    p.add_argument("--signing-key", metavar="FILE", default=None,
+                   help="sign every MAVLink frame (autopilot links and fleet network) with this key file "
+                        "(`modn keygen`; 32 raw bytes or 64 hex digits, readable by its owner only)")
     p.add_argument("--logs", metavar="DIR", default=None,
                    help="folder for the decision logs drone{k}.jsonl and the tlogs drone{k}.tlog, fleet.tlog (default: a new temporary folder)")
     p.add_argument("--gcs", metavar="URL", default=None,
@@ -52,7 +55,11 @@ def run(args) -> int:
                 raise InputError(f"--mission {args.mission} is for scenario {scenario.name!r}, not --scenario {args.scenario!r}")
     elif args.scenario:
         scenario = presets.get(args.scenario)
-    key = os.urandom(32) if args.sign else None
+    if args.sign and args.signing_key:
+        raise InputError("--sign (a fresh random key) and --signing-key FILE are two ways to sign: give one")
+    from wire.signing import load_key
+
+    key = load_key(args.signing_key, flag="--signing-key") if args.signing_key else os.urandom(32) if args.sign else None
     gcs = None
     if args.gcs:
         from wire.address import Kind, parse_address

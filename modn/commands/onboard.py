@@ -82,7 +82,7 @@ def run(args) -> int:
     with for_flag("--drone", when="drone "):  # the bundle's K bounds the index
         runtime = load_bundle(args.bundle, drone=args.drone)
     s = runtime.scenario
-    key = load_key(args.signing_key) if args.signing_key else None
+    key = load_key(args.signing_key, flag="--signing-key") if args.signing_key else None
     own_only = args.autopilot is not None
     if own_only and args.connect:
         raise InputError("--connect (the fleet's one radio network) and --autopilot (the own flight controller) "
@@ -99,7 +99,8 @@ def run(args) -> int:
         link = Link(args.drone, s.n_drones, args.autopilot, signing_key=key, clock=clock, own_only=True,
                     flag="--autopilot", tlog=tlog)
         try:
-            fleet = FleetLink(args.drone, s, args.fleet, link, missions.task_xy[0], missions.lengths[0], tlog=tlog)
+            fleet = FleetLink(args.drone, s, args.fleet, link, missions.task_xy[0], missions.lengths[0], tlog=tlog,
+                              warn=lambda text: print(f"modn onboard: warning: {text}", file=sys.stderr, flush=True))
         except BaseException:
             link.close()
             raise
@@ -114,6 +115,9 @@ def run(args) -> int:
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
+    if key is None:  # said at start-up, never a silent unsigned flight (docs/security.md)
+        print("modn onboard: warning: no --signing-key: frames are not signed or checked; anyone on the "
+              "links can speak for a peer (the plausibility checks still apply)", file=sys.stderr, flush=True)
     address = args.autopilot if own_only else "%s:%d" % link.address[:2]
     print_json({"event": "listening", "drone": args.drone, "address": address, "signed": key is not None,
                 **({"fleet": args.fleet} if own_only else {})})

@@ -128,7 +128,7 @@ def _configure(args) -> dict:
         faults = parse_faults(args.faults, scenario.n_drones)  # a bad spec fails before anything starts
     check_output_file(args.report, "--report")
     check_output_file(args.tlog, "--tlog")
-    key = load_key(args.signing_key) if args.signing_key else None
+    key = load_key(args.signing_key, flag="--signing-key") if args.signing_key else None
     return dict(run=run_cfg, vehicle=vehicle, scenario=scenario, missions=missions, each=each, outs=outs,
                 fleet_net=fleet_net, faults=faults, key=key, bind=_bind(args.bind), rates=parse_rates(args.rate),
                 tlog=args.tlog, fleet_net_text=args.fleet_net)
@@ -148,7 +148,8 @@ def _open(setup: dict):
 
     try:
         endpoints = SitlEndpoints(setup["each"], scenario.n_drones, [companion_port(k) for k in range(scenario.n_drones)],
-                                  fleet_net=setup["fleet_net"], tlog_path=setup["tlog"])
+                                  fleet_net=setup["fleet_net"], tlog_path=setup["tlog"], key=setup["key"],
+                                  warn=lambda text: print(f"modn sitl: warning: {text}", file=sys.stderr, flush=True))
     except OSError as exc:
         raise InputError(f"cannot open the per-vehicle endpoints or --fleet-net {setup['fleet_net_text']}: "
                          f"{exc.strerror}") from None

@@ -54,6 +54,9 @@ def files(tmp_path_factory):
     (d / "a_file").write_text("not a folder")
     (d / "a_folder").mkdir()
     (d / "short.key").write_bytes(b"too short")
+    (d / "short.key").chmod(0o600)  # private, so its length is what is refused
+    (d / "open.key").write_bytes(b"k" * 32)
+    (d / "open.key").chmod(0o644)  # readable by others: refused as ssh refuses such keys
     from mission import presets, sample_missions
 
     tiny = presets.get("tiny")
@@ -112,6 +115,8 @@ def cases(f, bundle) -> dict[str, dict[str, list]]:
             "--timeout": _numbers("--timeout", ("0", "-2", "1", "1e12", *FLOAT_JUNK)),
             "--link": [V("--link", "pigeon"), V("--link", "")],
             "--sign": [V("--sign=yes")],
+            "--signing-key": [V("--signing-key", missing), V("--signing-key", str(f / "short.key")),
+                              V("--signing-key", str(f / "open.key")), V("--signing-key", a_folder)],
             "--logs": [V("--logs", a_file), V("--logs", a_file + "/sub")],
             "--gcs": [V("--gcs", "tcp:127.0.0.1:5760"), V("--gcs", "udpout:127.0.0.1:99999"), V("--gcs", "nonsense")],
             "--json": [V("--json=yes")],

@@ -116,6 +116,8 @@ def test_url_and_key_files(tmp_path):
     (tmp_path / "raw").write_bytes(key)
     (tmp_path / "hex").write_text(key.hex() + "\n")
     (tmp_path / "short").write_bytes(b"123")
+    for name in ("raw", "hex", "short"):
+        (tmp_path / name).chmod(0o600)  # a key file only its owner reads (wire/signing.py)
     assert load_key(str(tmp_path / "raw")) == key == load_key(str(tmp_path / "hex"))
     with pytest.raises(ValueError, match="32 raw bytes"):
         load_key(str(tmp_path / "short"))

@@ -84,6 +84,7 @@ def test_sitl_command_rejects_bad_input_clearly(args, word, capsys):
 def test_sitl_command_stops_by_itself_with_duration_and_a_short_key_is_refused(tmp_path):
     key = tmp_path / "key"
     key.write_bytes(b"short")
+    key.chmod(0o600)  # a key file only its owner reads (wire/signing.py refuses others)
     from modn.cli import main
 
     with pytest.raises(SystemExit) as exc:

@@ -17,6 +17,8 @@ def test_key_from_bytes_raw_file_and_hex_file(tmp_path):
     key = random_key()
     (tmp_path / "raw").write_bytes(key)
     (tmp_path / "hex").write_text("  " + key.hex().upper() + "\n")
+    for name in ("raw", "hex"):
+        (tmp_path / name).chmod(0o600)
     assert load_key(key) == key == load_key(tmp_path / "raw") == load_key(str(tmp_path / "hex"))
 
 
@@ -27,6 +29,7 @@ def test_key_from_bytes_raw_file_and_hex_file(tmp_path):
 ])
 def test_a_bad_key_file_is_an_input_error_naming_the_file(tmp_path, content, words):
     (tmp_path / "key").write_bytes(content)
+    (tmp_path / "key").chmod(0o600)
     with pytest.raises(InputError, match=words) as exc:
         load_key(tmp_path / "key")
     assert str(tmp_path / "key") in str(exc.value)
