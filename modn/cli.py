@@ -30,6 +30,7 @@ COMMANDS = {
     "demo": ("demo", "the main job: train -> export -> fly on a small scenario"),
     "report": ("report", "one self-contained HTML page of a run, demo, bundle, benchmark or study folder"),
     "replay": ("replay", "rebuild a companion's decisions from its tlog and check them"),
+    "calibrate": ("calibrate", "fit the energy model's power terms to a fleet's .tlog / DataFlash logs"),
     "plot-flight": ("plot_flight", "draw a flight's paths, batteries and task progress from its logs"),
     "keygen": ("keygen", "a new MAVLink 2 signing key file (32 random bytes, mode 0600)"),
 }

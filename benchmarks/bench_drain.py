@@ -1,0 +1,54 @@
+"""The drain study: drain ratio x battery x preset (K = 4 to 26), adaptive vs nominal reserve.
+
+    heavy .venv/bin/python benchmarks/bench_drain.py --out docs/energy_drain.jsonl
+
+One JSON line per flight (ground.drain_study.fly_drained), then a markdown table per preset.
+The flights run on the manual clock (load-independent: the same numbers on an idle or a busy
+machine); the wall time column is the only load-dependent number.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from ground.drain_study import sweep
+
+#: (preset, battery): the tightest battery the planner's mission allows with the exact model
+#: (mission/presets.py, the -tight presets; grid-5 measured the same way: 110), and 25 % more
+CASES = [("paper-fixed", 102), ("paper-fixed", 128), ("grid-5", 110), ("grid-5", 138),
+         ("grid-8", 124), ("grid-8", 155)]
+DRAINS = (1.0, 1.3, 1.6, 2.0)
+
+
+def table(rows: list[dict]) -> str:
+    out = ["| preset | K | battery | drain | reserve | violations | packs < 0 | tasks | steps | least left | parked with work |",
+           "|---|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        steps = "-" if r["steps"] is None else f"{r['steps']:.1f}"
+        out.append(f"| {r['scenario']} | {r['K']} | {r['battery']:g} | {r['drain']:g} | {r['reserve']} | "
+                   f"{r['violations']} | {r['below_zero']} | {r['tasks_done']}/{r['n_tasks']} | {steps} | "
+                   f"{r['min_left']:.1f} | {r['parked_with_work']} |")
+    return "\n".join(out)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", help="append one JSON line per flight here")
+    p.add_argument("--quick", action="store_true", help="paper-fixed only")
+    args = p.parse_args(argv)
+    cases = CASES[:2] if args.quick else CASES
+    rows = []
+    for r in sweep(cases, DRAINS):
+        rows.append(r)
+        line = json.dumps(r)
+        print(line, file=sys.stderr, flush=True)
+        if args.out:
+            with open(args.out, "a") as f:
+                f.write(line + "\n")
+    print(table(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
