@@ -250,3 +250,59 @@ def relabelled(as_sysid: int = 2, of_sysid: int = 3):
         return out
     plan.seen = 0
     return plan
+
+
+# ---------------------------------------------------------------------- the table of docs/security.md
+SHOWN = ("unsigned", "bad_signature", "replayed", "stale", "seq_jump", "duplicate", "two_sources", "implausible_total",
+         "implausible_move", "implausible_position", "battery_rose", "implausible_drain", "invalid_values",
+         "garbage_bytes", "strikes", "quarantines")
+
+
+def table(s: Scenario, key: bytes, max_steps: int = 40, flood_s: float = 20.0) -> list[str]:
+    """Every attack with and without a key: the mission's outcome, whether any decision changed,
+    and the frames refused by kind (summed over the companions)."""
+    import tempfile
+
+    rows = ["| attack | key | tasks done | all home | decisions changed | frames sent | refused (summed over companions) |",
+            "|---|---|---|---|---|---|---|"]
+    for signed in (False, True):
+        k = key if signed else None
+        tmp = Path(tempfile.mkdtemp(prefix="attacks-"))
+        listen = lambda f: Attacker(f, lambda att, flight, now: [], start_s=0.0)  # noqa: E731
+        _, truth, records, _, rec = fly(s, key=k, log_dir=tmp / "clean", max_steps=max_steps, attack=listen)
+        base, capture = decisions(records), rec.heard
+        plans = {"forged totals (D0..Dn = full lengths)": lambda f: Attacker(f, forged_totals()),
+                 "forged totals, leaked key": lambda f: Attacker(f, forged_totals(key=k)),
+                 "forged positions": lambda f: Attacker(f, forged_positions()),
+                 "forged batteries": lambda f: Attacker(f, forged_batteries()),
+                 "another drone's id (3 as 2)": lambda f: Attacker(f, relabelled()),
+                 "replay of a real flight": lambda f: Attacker(f, replay_of(capture, 0.0), every_s=0.05, start_s=0.0),
+                 f"flood 10 000 frames/s for {flood_s:g} s": lambda f: Attacker(
+                     f, _until(flood(), f.fleet_start + flood_s))}
+        for name, attack in plans.items():
+            if name.endswith("leaked key") and not signed:
+                continue
+            _, truth, records, flight, att = fly(s, key=k, log_dir=tmp / str(len(rows)), max_steps=max_steps,
+                                                 attack=attack)
+            counts = refused(flight)
+            shown = ", ".join(f"{c} {counts[c]}" for c in SHOWN if counts.get(c))
+            rows.append(f"| {name} | {'yes' if signed else 'no'} | {truth['tasks_done']}/{len(truth['tasks'])} | "
+                        f"{truth['all_home']} | {decisions(records) != base} | {att.sent_frames} datagrams | {shown} |")
+    return rows
+
+
+def _until(plan, until_s: float):
+    def bounded(att, flight, now):
+        return plan(att, flight, now) if now < until_s else []
+    return bounded
+
+
+if __name__ == "__main__":  # PYTHONPATH=. .venv/bin/python tests/support/attacks.py paper-fixed [max_steps]
+    import hashlib
+    import sys
+
+    from mission import presets
+
+    scenario = presets.get(sys.argv[1] if len(sys.argv) > 1 else "paper-fixed")
+    print("\n".join(table(scenario, hashlib.sha256(b"the fleet's key").digest(),
+                          max_steps=int(sys.argv[2]) if len(sys.argv) > 2 else 40)))
