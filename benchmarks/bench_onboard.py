@@ -161,8 +161,10 @@ def _cpu(samples) -> dict:
     return {"cpu_p50": float(np.median(c)), "cpu_p99": float(np.percentile(c, 99))}
 
 
-def bench_autopilot(bundle: Path, decisions: int, rng: np.random.Generator) -> dict:
-    """The same decisions with an own-vehicle link and the fleet network."""
+def bench_autopilot(bundle: Path, decisions: int, rng: np.random.Generator, key: bytes | None = None) -> dict:
+    """The same decisions with an own-vehicle link and the fleet network; ``key``: every frame
+    signed (the vehicle's, the peers', ours) and checked, as with ``--signing-key``
+    (docs/security.md), the peer checks of onboard/peer_check.py running either way."""
     from mission import sample_missions
     from onboard.fleetlink import FleetLink
     from wire.fleetnet import encode_done
@@ -173,11 +175,17 @@ def bench_autopilot(bundle: Path, decisions: int, rng: np.random.Generator) -> d
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # where the companion publishes to the fleet
     sink.bind(("127.0.0.1", 0))
     sink.setblocking(False)
-    link = Link(0, s.n_drones, "udpin:127.0.0.1:0", clock=SimClock(1.0), own_only=True, flag="--autopilot")
+    link = Link(0, s.n_drones, "udpin:127.0.0.1:0", clock=SimClock(1.0), own_only=True, flag="--autopilot",
+                signing_key=key)
     fleet = FleetLink(0, s, "udpout:127.0.0.1:%d" % sink.getsockname()[1], link, missions.task_xy[0],
                       missions.lengths[0])
     vehicle = Radio(link.address, s)
     peers = [M.MAVLink(None, srcSystem=k + 1, srcComponent=191) for k in range(s.n_drones)]
+    if key is not None:
+        from wire.signing import sign_outgoing
+
+        for k, mav in enumerate(vehicle.mavs + peers):
+            sign_outgoing(mav, key, link_id=k % 256)
     agent = Agent(rt, 0, link, None, AgentConfig(max_steps=10**9, start_at=0.0, setpoints_per_step=1), fleet=fleet)
     dt = s.step_seconds
 
@@ -218,11 +226,14 @@ def bench_autopilot(bundle: Path, decisions: int, rng: np.random.Generator) -> d
     fleet.poll(0.1)
     agent.epoch, agent.phase, agent.step = 0.0, Phase.MISSION, 0
     totals, fleet_parse, frames_fleet, cpu = [], [], 0, []
-    cells_all = rng.integers(0, s.grid_size, size=(decisions, s.n_drones, 2))
+    # the peers fly as drones do, at most one cell per step (a random walk): what the peer checks accept
+    walk = rng.integers(-1, 2, size=(decisions, s.n_drones, 2))
+    walk[0] = 0
+    cells_all = np.clip(np.cumsum(walk, axis=0) + np.array(s.base_xy), 0, s.grid_size - 1)
     data = b""
     for i in range(decisions):
         t = (i + 1) * dt + 0.01
-        hj = int(rng.integers(0, 50))
+        hj = int(i * s.p_hover * s.joules_per_unit / 100)  # a battery drains; it never refills
         frames = fleet_step(t, cells_all[i], hj, totals=(i % 4 == 0))
         frames_fleet = len(frames)
         for f in frames:
@@ -258,7 +269,13 @@ def bench_autopilot(bundle: Path, decisions: int, rng: np.random.Generator) -> d
         x.close()
     return {"scenario": s.name, "drones": s.n_drones, "frames": data.count(b"\xfd"), "fleet_frames": frames_fleet,
             "p50": float(np.median(tot)), "p90": float(np.percentile(tot, 90)), "p99": float(np.percentile(tot, 99)),
-            "max": float(tot.max()), "fleet_p50": float(np.median(fp)), "decisions": decisions, **_cpu(cpu)}
+            "max": float(tot.max()), "fleet_p50": float(np.median(fp)), "decisions": decisions,
+            "refused": {k: int(v) for k, v in fleet.stats.items() if k in ("unsigned", "bad_signature", "replayed",
+                                                                          "implausible_move", "implausible_total",
+                                                                          "seq_jump", "strikes", "two_sources", "duplicate",
+                                                                          "battery_rose", "implausible_drain",
+                                                                          "stale_values", "quarantines")},
+            **_cpu(cpu)}
 
 
 def select_ready(sock) -> bool:
@@ -293,11 +310,29 @@ def side_by_side(pairs) -> str:
     return "\n".join(out)
 
 
+def signed_side_by_side(pairs) -> str:
+    """Unsigned and signed autopilot+fleet runs of one scenario, interleaved in one process."""
+    out = ["| scenario | drones | unsigned wall p50 ms | wall p99 ms | CPU p99 ms | fleet parse p50 ms | "
+           "signed wall p50 ms | wall p99 ms | CPU p99 ms | fleet parse p50 ms | signing + checks: CPU p99 cost | "
+           "frames refused (signed run) |",
+           "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+    for u, g in pairs:
+        cost = (g["cpu_p99"] - u["cpu_p99"]) / u["cpu_p99"] * 100
+        out.append(f"| {u['scenario']} | {u['drones']} | {u['p50']:.3f} | {u['p99']:.3f} | {u['cpu_p99']:.3f} | "
+                   f"{u['fleet_p50']:.3f} | {g['p50']:.3f} | {g['p99']:.3f} | {g['cpu_p99']:.3f} | "
+                   f"{g['fleet_p50']:.3f} | {cost:+.1f} % | {g['refused'] or 'none'} |")
+    return "\n".join(out)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--decisions", type=int, default=2000, help="decisions timed per scenario (default: 2000)")
     ap.add_argument("--out", default=None, help="write the Markdown table to this file")
+    ap.add_argument("--signing", action="store_true",
+                    help="only autopilot+fleet, unsigned and signed side by side (docs/security.md)")
     args = ap.parse_args()
+    if args.signing:
+        return _signing_main(args)
     rng = np.random.default_rng(0)
     with tempfile.TemporaryDirectory() as tmp:
         bundles = make_bundles(Path(tmp))
@@ -314,6 +349,27 @@ def main() -> int:
         f"Machine: {platform.machine()}, Python {platform.python_version()}, numpy {np.__version__}; "
         f"load average {load[0]:.1f} on {os.cpu_count()} cores just after measuring.",
     ])
+    print(text)
+    if args.out:
+        Path(args.out).write_text(text + "\n")
+    return 0
+
+
+def _signing_main(args) -> int:
+    import hashlib
+
+    key = hashlib.sha256(b"bench key").digest()
+    rng = np.random.default_rng(0)
+    with tempfile.TemporaryDirectory() as tmp:
+        bundles = make_bundles(Path(tmp))
+        pairs = []
+        for n in SCENARIOS:  # unsigned and signed interleaved per scenario, so they share the machine's load
+            pairs.append((bench_autopilot(bundles[n], args.decisions, rng),
+                          bench_autopilot(bundles[n], args.decisions, rng, key=key)))
+    load = os.getloadavg()
+    text = "\n".join([signed_side_by_side(pairs), "",
+                      f"{args.decisions} decisions per run; load average {load[0]:.1f} on {os.cpu_count()} cores "
+                      f"just after measuring; Python {platform.python_version()}."])
     print(text)
     if args.out:
         Path(args.out).write_text(text + "\n")

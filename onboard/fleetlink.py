@@ -229,6 +229,8 @@ class FleetLink:
             return False
         if news is NEWS:
             self.check.commit()  # only a frame that told something moves its stream (peer_check.py)
+        else:
+            self.check.repeat()
         self.heard_at[src] = now
         self.stats[f"rx_{kind.lower()}"] += 1
         return True

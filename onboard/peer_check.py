@@ -88,7 +88,7 @@ class Track:
     """One system id's state as far as it is trusted, plus its frame numbering and strikes."""
 
     __slots__ = ("pos", "pos_at", "pos_ms", "cell", "energy", "energy_at", "remaining_pct", "totals", "dwell",
-                 "seq", "seq_at", "last_raw", "strikes", "quarantined", "quiet_since")
+                 "seq", "seq_at", "last_raw", "hint", "strikes", "quarantined", "quiet_since")
 
     def __init__(self, n_tasks: int) -> None:
         self.pos: tuple[float, float, float] | None = None
@@ -103,6 +103,7 @@ class Track:
         self.seq: int | None = None
         self.seq_at = -math.inf
         self.last_raw: bytes | None = None
+        self.hint: int | None = None  # the number of the stream's latest good frame that told nothing new
         self.strikes: deque = deque()
         self.quarantined = False
         self.quiet_since = -math.inf
@@ -147,11 +148,19 @@ class PeerCheck:
                 self.stats["two_sources"] += 1  # one number, two contents: two senders on one id
                 self._strike(t, now)
             return False
-        if delta > self.limits.seq_window:
+        if delta > self.limits.seq_window and not (t.hint is not None and
+                                                   0 < (seq - t.hint) & 0xFF <= self.limits.seq_window):
             self.stats["seq_jump"] += 1  # another sender's numbering (or worse loss than a stream has)
             return False
         self._strict = delta == 1
         return True
+
+    def repeat(self) -> None:
+        """The frame last passed to :meth:`frame` was good but told nothing new (a heartbeat, a
+        total already known): it does not move the stream, but the stream's window reaches on
+        from it, so a peer repeating many totals between two positions stays one stream."""
+        t, seq, _, _ = self._pending
+        t.hint = seq
 
     def commit(self) -> None:
         """The frame last passed to :meth:`frame` told something new and it was true: it is its
@@ -160,7 +169,7 @@ class PeerCheck:
         t, seq, raw, now = self._pending
         if t.seq is not None and now - t.seq_at > self.limits.handover_s:
             self.stats["seq_restart"] += 1  # a restarted sender, or a stream back after a long loss
-        t.seq, t.seq_at, t.last_raw = seq, now, bytes(raw)
+        t.seq, t.seq_at, t.last_raw, t.hint = seq, now, bytes(raw), None
 
     # ------------------------------------------------------------------ claims
     def position(self, sysid: int, north: float, east: float, down: float, ms: int, now: float) -> bool:
