@@ -121,147 +121,168 @@ def make_trainer(scenario: Scenario, hyper: Hyper):
     return DQNTrainer(scenario, hyper)
 
 
+def _open_run(run_dir: Path, scenario: Scenario | None, hyper: Hyper | None, budget: Budget, resume: bool,
+              given_hyper: dict | None):
+    """(scenario, hyper, checkpoint or None): a resumed run's own, or a new run's config.json written."""
+    if resume:
+        ckpt = load_checkpoint(run_dir, scenario=scenario, with_train_state=True)
+        if ckpt.train_state is None:
+            raise InputError(f"{ckpt.path} holds no training state; it cannot be resumed")
+        return ckpt.scenario, _check_resume_hyper(Hyper.from_dict(ckpt.hyper), given_hyper or {}), ckpt
+    if scenario is None or hyper is None:
+        raise ValueError("a new run needs a scenario and hyperparameters")
+    if (run_dir / "checkpoints" / LATEST).exists():
+        raise InputError(f"{run_dir} already holds a training run; use --resume to continue it or choose another --out")
+    check_method(scenario, hyper)  # an expert that cannot teach this scenario refuses before anything is written
+    (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
+    write_json(run_dir / "config.json", {"scenario": scenario.to_dict(), "hyper": hyper.to_dict(),
+                                         "budget": dataclasses.asdict(budget),
+                                         "versions": versions(), "command": sys.argv[1:]})
+    return scenario, hyper, None
+
+
+class _Session:
+    """One training session of a run: the trainer and its bookkeeping (metrics, validations, the best
+    snapshot, checkpoints), restored from a checkpoint when the run is resumed."""
+
+    def __init__(self, run_dir: Path, scenario: Scenario, hyper: Hyper, ckpt, tensorboard: bool):
+        from .tensorboard_log import open_log
+
+        self.run_dir, self.scenario, self.hyper = run_dir, scenario, hyper
+        self.trainer = make_trainer(scenario, hyper)
+        self.window, self.best = EpisodeWindow(), BestSnapshot(hyper.keep_best)
+        self.wall_before, self.last_eval = 0.0, None
+        if ckpt is not None:
+            st = ckpt.train_state
+            self.trainer.load_state(st["policy"], st)
+            self.window.load_state(st["window"])
+            self.best.load_state(st["best"])
+            self.wall_before, self.last_eval = float(ckpt.provenance["wall_time_s"]), st["last_eval"]
+            self.metrics = MetricsFile(run_dir / "metrics.csv", keep_rows=int(st["metrics_rows"]))
+        else:
+            self.metrics = MetricsFile(run_dir / "metrics.csv")
+        self.board = open_log(run_dir, tensorboard)
+        self.validations: list[dict] = []  # this session's validation results (for time-to-quality)
+        self.pending_greedy = None
+        self.start = time.monotonic()
+
+    def wall(self) -> float:
+        return self.wall_before + time.monotonic() - self.start
+
+    def provenance(self, wall: float, test_eval: dict | None) -> dict:
+        tr = self.trainer
+        return {"run_dir": str(self.run_dir.resolve()), "seed": self.hyper.seed, "env_steps": tr.transitions,
+                "episodes": tr.episodes, "updates": tr.updates, "wall_time_s": round(wall, 3),
+                "eval": test_eval, "selected": self.best.describe(tr)}
+
+    def checkpoint(self, wall: float, test_eval: dict | None = None, metrics_rows: int | None = None) -> None:
+        tr = self.trainer
+        st = tr.state()
+        st["policy"] = {k: v.detach().clone() for k, v in tr.policy.state_dict().items()}
+        st["window"], st["best"], st["last_eval"] = self.window.state(), self.best.state(), self.last_eval
+        # rows the resumed run keeps: a final partial-window row is dropped and rewritten whole
+        st["metrics_rows"] = self.metrics.rows if metrics_rows is None else metrics_rows
+        save_checkpoint(self.run_dir / "checkpoints" / LATEST, self.scenario, self.best.selected(tr),
+                        self.hyper.to_dict(), self.provenance(wall, test_eval), st)
+
+    def validate(self) -> dict:
+        ev = {**evaluate_greedy(self.scenario, self.trainer.policy, self.hyper.eval_missions, split="valid"),
+              "wall_time_s": round(self.wall(), 3), "env_steps": self.trainer.transitions}
+        self.best.offer(self.trainer, ev)
+        self.validations.append(ev)
+        self.board.validation(ev)
+        return ev
+
+    def record(self, info: dict, updated: bool, bar) -> None:
+        """One collected step into the episode window; a full window becomes a metrics row."""
+        tr, h = self.trainer, self.hyper
+        self.window.add(info, self.scenario.max_steps, self.scenario.battery)
+        if updated:
+            self.window.add_loss(tr.last_loss)
+        if len(self.window) < h.window:
+            return
+        row = self.window.row(tr.episodes, tr.transitions, tr.updates, tr.epsilon, self.wall(), self.pending_greedy)
+        self.metrics.append(row)
+        self.board.row(row)
+        self.pending_greedy, self.window = None, EpisodeWindow()
+        if bar is not None:
+            bar.set_postfix(success=f"{row['success_rate']:.2f}", steps=f"{row['mean_steps']:.1f}",
+                            eps=f"{tr.epsilon:.3f}", greedy=_greedy_text(self.last_eval), refresh=False)
+
+    def loop(self, budget: Budget, progress: bool) -> tuple[str, dict | None]:
+        """Train until the budget, a quality stop or a signal: (stop reason, quality-reaching validation)."""
+        tr, h = self.trainer, self.hyper
+        # by collected transitions when eval_every_steps is set (at its multiples, so a resumed run keeps
+        # the schedule of an unbroken one): the validations, and so the handed-out snapshot, then do not
+        # depend on the machine's speed (docs/reproduction.md, "Determinism")
+        by_steps = h.eval_every_steps is not None
+        every = h.eval_every_steps if by_steps else h.eval_every_s
+        clock = (lambda: tr.transitions) if by_steps else self.wall
+        after = (lambda: (tr.transitions // every + 1) * every) if by_steps else (lambda: self.wall() + every)
+        next_eval, next_ckpt = after(), self.wall() + h.checkpoint_every_s
+        stop, quality_at = None, None
+        bar = _progress_bar(progress, budget, tr, self.wall())
+        with _StopSignals() as signals:
+            while stop is None:
+                if signals.received or budget.reached(self.wall(), tr.episodes, tr.transitions):
+                    stop = signals.received or "budget"
+                    break
+                updates_before = tr.updates
+                info = tr.step()
+                self.record(info, tr.updates > updates_before, bar)
+                if clock() >= next_eval:
+                    self.last_eval = self.pending_greedy = self.validate()
+                    next_eval = after()
+                    if _quality_reached(h, self.last_eval):
+                        stop, quality_at = "quality", self.last_eval
+                if stop is None and self.wall() >= next_ckpt:
+                    self.checkpoint(self.wall())
+                    next_ckpt = self.wall() + h.checkpoint_every_s
+                if bar is not None:
+                    _advance(bar, budget, tr, self.wall())
+        if bar is not None:
+            bar.close()
+        self.board.close()
+        return stop, quality_at
+
+    def finish(self, stop: str, quality_at: dict | None) -> dict:
+        """Checkpoint, final validation and the test evaluation (eval.json); returns that document."""
+        tr, h = self.trainer, self.hyper
+        self.checkpoint(self.wall())  # before the final evaluation, so an interrupt there loses nothing
+        if h.keep_best and quality_at is None:
+            self.validate()  # the final policy competes with the best snapshot too
+        total_wall = self.wall()
+        complete_rows = self.metrics.rows
+        if len(self.window):  # the last, partial window (the checkpoint keeps it open for a resume)
+            self.metrics.append(self.window.row(tr.episodes, tr.transitions, tr.updates, tr.epsilon, total_wall,
+                                                self.pending_greedy))
+        doc = evaluate(self.scenario, self.best.selected(tr), h.final_eval_missions)
+        doc.update({"env_steps": tr.transitions, "episodes": tr.episodes, "updates": tr.updates,
+                    "wall_time_s": round(total_wall, 3), "seed": h.seed, "reward_mode": self.scenario.reward_mode,
+                    "method": h.method, "stop": stop, "quality_reached": quality_at,
+                    "selected": self.best.describe(tr)})
+        write_json(self.run_dir / "eval.json", doc)
+        self.checkpoint(total_wall, {k: v for k, v in doc.items() if k != "baselines"}, metrics_rows=complete_rows)
+        return doc
+
+
 def train(run_dir: str | os.PathLike, scenario: Scenario | None, hyper: Hyper | None, budget: Budget,
           resume: bool = False, given_hyper: dict | None = None, progress: bool = True, tensorboard: bool = False) -> dict:
     """Train (or resume) a run; returns a summary dict. See the module doc for the layout.
     ``tensorboard`` also logs every metrics row and validation to RUN_DIR/tensorboard (docs/reproduction.md, "TensorBoard")."""
     run_dir = Path(run_dir)
-    ckpt_file = run_dir / "checkpoints" / LATEST
-    if resume:
-        ckpt = load_checkpoint(run_dir, scenario=scenario, with_train_state=True)
-        if ckpt.train_state is None:
-            raise InputError(f"{ckpt.path} holds no training state; it cannot be resumed")
-        scenario = ckpt.scenario
-        hyper = _check_resume_hyper(Hyper.from_dict(ckpt.hyper), given_hyper or {})
-    else:
-        if scenario is None or hyper is None:
-            raise ValueError("a new run needs a scenario and hyperparameters")
-        if ckpt_file.exists():
-            raise InputError(f"{run_dir} already holds a training run; use --resume to continue it or choose another --out")
-        check_method(scenario, hyper)  # an expert that cannot teach this scenario refuses before anything is written
-        (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
-        write_json(run_dir / "config.json", {"scenario": scenario.to_dict(), "hyper": hyper.to_dict(),
-                                             "budget": dataclasses.asdict(budget),
-                                             "versions": versions(), "command": sys.argv[1:]})
-        ckpt = None
-
-    trainer = make_trainer(scenario, hyper)
-    window = EpisodeWindow()
-    best = BestSnapshot(hyper.keep_best)
-    wall_before, last_eval = 0.0, None
-    if ckpt is not None:
-        st = ckpt.train_state
-        trainer.load_state(st["policy"], st)
-        window.load_state(st["window"])
-        best.load_state(st["best"])
-        wall_before = float(ckpt.provenance["wall_time_s"])
-        last_eval = st["last_eval"]
-        metrics = MetricsFile(run_dir / "metrics.csv", keep_rows=int(st["metrics_rows"]))
-    else:
-        metrics = MetricsFile(run_dir / "metrics.csv")
-    from .tensorboard_log import open_log
-
-    board = open_log(run_dir, tensorboard)
-
-    def provenance(wall: float, test_eval: dict | None) -> dict:
-        return {"run_dir": str(run_dir.resolve()), "seed": hyper.seed, "env_steps": trainer.transitions,
-                "episodes": trainer.episodes, "updates": trainer.updates, "wall_time_s": round(wall, 3),
-                "eval": test_eval, "selected": best.describe(trainer)}
-
-    def checkpoint(wall: float, test_eval: dict | None = None, metrics_rows: int | None = None) -> None:
-        st = trainer.state()
-        st["policy"] = {k: v.detach().clone() for k, v in trainer.policy.state_dict().items()}
-        st["window"] = window.state()
-        st["best"] = best.state()
-        st["last_eval"] = last_eval
-        # rows the resumed run keeps: a final partial-window row is dropped and rewritten whole
-        st["metrics_rows"] = metrics.rows if metrics_rows is None else metrics_rows
-        save_checkpoint(ckpt_file, scenario, best.selected(trainer), hyper.to_dict(), provenance(wall, test_eval), st)
-
-    validations: list[dict] = []  # this session's validation results (for time-to-quality)
-
-    def validate() -> dict:
-        ev = {**evaluate_greedy(scenario, trainer.policy, hyper.eval_missions, split="valid"),
-              "wall_time_s": round(wall(), 3), "env_steps": trainer.transitions}
-        best.offer(trainer, ev)
-        validations.append(ev)
-        board.validation(ev)
-        return ev
-
-    start = time.monotonic()
-    wall = lambda: wall_before + time.monotonic() - start  # noqa: E731
-    # by collected transitions when eval_every_steps is set (at its multiples, so a resumed run keeps
-    # the schedule of an unbroken one): the validations, and so the handed-out snapshot, then do not
-    # depend on the machine's speed (docs/reproduction.md, "Determinism")
-    by_steps = hyper.eval_every_steps is not None
-    every = hyper.eval_every_steps if by_steps else hyper.eval_every_s
-    clock = (lambda: trainer.transitions) if by_steps else wall
-    after = (lambda: (trainer.transitions // every + 1) * every) if by_steps else (lambda: wall() + every)
-    next_eval = after()
-    next_ckpt = wall() + hyper.checkpoint_every_s
-    pending_greedy, stop_reason, quality_at = None, None, None
-    bar = _progress_bar(progress, budget, trainer, wall())
-    with _StopSignals() as signals:
-        while True:
-            if signals.received:
-                stop_reason = signals.received
-                break
-            if budget.reached(wall(), trainer.episodes, trainer.transitions):
-                stop_reason = "budget"
-                break
-            updates_before = trainer.updates
-            info = trainer.step()
-            window.add(info, scenario.max_steps, scenario.battery)
-            if trainer.updates > updates_before:
-                window.add_loss(trainer.last_loss)
-            if len(window) >= hyper.window:
-                row = window.row(trainer.episodes, trainer.transitions, trainer.updates, trainer.epsilon, wall(),
-                                 pending_greedy)
-                metrics.append(row)
-                board.row(row)
-                pending_greedy = None
-                window = EpisodeWindow()
-                if bar is not None:
-                    bar.set_postfix(success=f"{row['success_rate']:.2f}", steps=f"{row['mean_steps']:.1f}",
-                                    eps=f"{trainer.epsilon:.3f}", greedy=_greedy_text(last_eval), refresh=False)
-            if clock() >= next_eval:
-                last_eval = pending_greedy = validate()
-                next_eval = after()
-                if _quality_reached(hyper, last_eval):
-                    quality_at = last_eval
-                    stop_reason = "quality"
-                    break
-            if wall() >= next_ckpt:
-                checkpoint(wall())
-                next_ckpt = wall() + hyper.checkpoint_every_s
-            if bar is not None:
-                _advance(bar, budget, trainer, wall())
-    if bar is not None:
-        bar.close()
-    board.close()
-
-    summary = {"run_dir": str(run_dir), "stop": stop_reason, "env_steps": trainer.transitions,
-               "episodes": trainer.episodes, "updates": trainer.updates, "wall_time_s": round(wall(), 3),
-               "quality_reached": quality_at, "validations": validations}
-    if stop_reason in ("SIGINT", "SIGTERM"):
-        checkpoint(wall())
+    scenario, hyper, ckpt = _open_run(run_dir, scenario, hyper, budget, resume, given_hyper)
+    session = _Session(run_dir, scenario, hyper, ckpt, tensorboard)
+    stop, quality_at = session.loop(budget, progress)
+    tr = session.trainer
+    summary = {"run_dir": str(run_dir), "stop": stop, "env_steps": tr.transitions, "episodes": tr.episodes,
+               "updates": tr.updates, "wall_time_s": round(session.wall(), 3), "quality_reached": quality_at,
+               "validations": session.validations}
+    if stop in ("SIGINT", "SIGTERM"):
+        session.checkpoint(session.wall())
         summary["eval"] = None
         return summary
-    checkpoint(wall())  # before the final evaluation, so an interrupt there loses nothing
-    if hyper.keep_best and quality_at is None:
-        validate()  # the final policy competes with the best snapshot too
-    total_wall = wall()
-    complete_rows = metrics.rows
-    if len(window):  # the last, partial window (the checkpoint keeps it open for a resume)
-        metrics.append(window.row(trainer.episodes, trainer.transitions, trainer.updates, trainer.epsilon,
-                                  total_wall, pending_greedy))
-    doc = evaluate(scenario, best.selected(trainer), hyper.final_eval_missions)
-    doc.update({"env_steps": trainer.transitions, "episodes": trainer.episodes, "updates": trainer.updates,
-                "wall_time_s": round(total_wall, 3), "seed": hyper.seed, "reward_mode": scenario.reward_mode,
-                "stop": stop_reason, "quality_reached": quality_at, "selected": best.describe(trainer)})
-    write_json(run_dir / "eval.json", doc)
-    checkpoint(total_wall, {k: v for k, v in doc.items() if k != "baselines"}, metrics_rows=complete_rows)
-    summary["eval"] = doc
+    summary["eval"] = session.finish(stop, quality_at)
     return summary
 
 

@@ -1,7 +1,8 @@
 """The main job, end to end on one machine: train one DQN per drone, export the bundle,
 and fly it on a simulated MAVLink fleet — every number beside random play and the planner.
 
-1. train (fast profile; wide for random task cells, as reproduce does) until the greedy policy matches the planner or the time budget ends;
+1. train (DAgger against the optimum, the default of modn train) until the greedy policy flies the optimum's
+   steps on the validation missions (the planner's where the optimum is out of reach) or the time budget ends;
 2. export RUN/bundle (manifest + weights + ONNX, parity checked across runtimes);
 3. fly: the fleet and one onboard process per drone on loopback, at --speed times real time.
 """
@@ -27,10 +28,25 @@ def add_arguments(p) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
+def _stop_steps(s, planner) -> float:
+    """The quality that ends training early: the optimum's mean steps on the validation missions
+    where it can be computed (paper-fixed: 8), else the planner's."""
+    from mission import optimum
+    from mission.errors import InputError as Refused
+    from trainer.evaluate import eval_missions
+    from trainer.hyper import PROFILES
+
+    try:
+        return round(float(optimum.optimal_rollout(s, eval_missions(s, PROFILES["imitate"].eval_missions,
+                                                                    "valid"))["steps"].mean()), 2)
+    except Refused:
+        return round(planner.mean_steps, 2)
+
+
 def run(args) -> int:
     from mission.baselines import baseline
     from trainer.hyper import PROFILES
-    from trainer.run import Budget, train
+    from trainer.run import Budget, check_method, train
     from export.bundle_writer import export_run
     from ground.fly import fly_mission, format_report
     from modn.commands.train import format_eval
@@ -46,10 +62,10 @@ def run(args) -> int:
           f"battery {s.battery:g} units = {s.battery_wh:.1f} Wh, one step = {s.step_seconds:.2f} s; "
           f"the planner needs {planner.mean_steps:.2f} steps")
 
-    profile = "fast" if s.task_cells is not None else "wide"
-    print(f"\n[1/3] training -> {out / 'run'} ({profile} profile, at most {args.time_budget:g} s)")
-    hyper = dataclasses.replace(PROFILES[profile], seed=args.seed, stop_success=1.0,
-                                stop_steps=round(planner.mean_steps * 1.05, 2))
+    hyper = dataclasses.replace(PROFILES["imitate"], seed=args.seed, stop_success=1.0, stop_steps=_stop_steps(s, planner))
+    check_method(s, hyper)  # a scenario the optimum expert cannot teach: exit 2 naming the alternative, before training
+    print(f"\n[1/3] training -> {out / 'run'} (DAgger against the optimum, at most {args.time_budget:g} s; "
+          f"it stops once the validation missions fly in {hyper.stop_steps:g} steps)")
     summary = train(out / "run", s, hyper, Budget(time_s=args.time_budget), progress=not args.no_progress)
     if summary.get("eval") is None:
         print("training interrupted; checkpoint saved")
