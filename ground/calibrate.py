@@ -37,7 +37,7 @@ AIRBORNE_M = 0.3
 MIN_WINDOWS = 8
 #: MAV_TYPE values of multicopters (the energy model's airframe)
 MULTICOPTER_TYPES = {2, 3, 4, 13, 14, 15}
-#: a DataFlash CAM record marks the payload on this long either side of it
+#: a DataFlash CAM record marks the payload on for this long after it (the capture status period)
 CAM_HOLD_S = 0.25
 
 
@@ -65,8 +65,8 @@ def _open(path: Path):
         raise InputError(f"log {path}: not a telemetry or DataFlash log pymavlink can read ({exc})") from None
 
 
-def read_log(path) -> dict[int, Series]:
-    """System id (1 for a DataFlash log) -> its samples."""
+def read_log(path) -> dict:
+    """System id (a tlog) or the file's name (a DataFlash log: one vehicle) -> its samples."""
     path = Path(path)
     conn = _open(path)
     try:
@@ -123,10 +123,10 @@ def _read_bin(path: Path, conn) -> dict[int, Series]:
             cams.append(t)
     if firmware and not any("copter" in f.lower() for f in firmware):
         raise InputError(f"log {path}: from another vehicle type ({firmware[0][:40]!r}), not ArduCopter")
-    for t in cams:  # each capture: the payload on around it
-        sv.capture += [(t - CAM_HOLD_S, 1), (t + CAM_HOLD_S, 0)]
+    for t in cams:  # each capture: the payload on from it for CAM_HOLD_S (a later one extends it)
+        sv.capture += [(t, 1), (t + CAM_HOLD_S, 0)]
     sv.capture.sort()
-    return {1: sv} if sv.energy or sv.motion else {}
+    return {str(path): sv} if sv.energy or sv.motion else {}  # one vehicle per DataFlash log
 
 
 def _held(samples, a: float, b: float, pred) -> float:
@@ -191,7 +191,7 @@ def fit(series: list[Series], where: str) -> Calibration:
 def calibrate(paths) -> Calibration:
     """Every vehicle of every log, one fit. A vehicle seen in several logs (a companion's tlog and
     the fleet's) counts once: the log with the most battery readings of it."""
-    best: dict[int, Series] = {}
+    best: dict = {}
     for p in paths:
         got = read_log(p)
         if not got:
