@@ -115,3 +115,44 @@ def test_grid8_forged_totals_change_no_decision(tmp_path, signed):
     _, truth, records, flight, _ = fly(s, key=key, log_dir=tmp_path / "attacked", max_steps=60,
                                        attack=lambda f: Attacker(f, forged_totals()))
     _check(truth, records, base)
+
+
+@pytest.mark.parametrize("signed", [False, True], ids=["unsigned", "signed"])
+def test_the_issues_script_over_a_real_socket_is_refused(signed, monkeypatch):
+    """The 20-line script of issue 27, as written with pymavlink's mavutil, against a companion's
+    fleet link on a real UDP socket: D0..D3 = the full lengths as drone 1's companion."""
+    import numpy as np
+    from pymavlink import mavutil
+
+    from onboard.clock import SimClock
+    from onboard.fleetlink import FleetLink
+    from onboard.link import Link
+    from wire.address import free_udp_port
+
+    s = presets.get("paper-fixed")
+    port = free_udp_port()
+    own = Link(0, s.n_drones, "udpin:127.0.0.1:0", own_only=True, flag="--autopilot", signing_key=KEY if signed else None,
+               clock=SimClock(1.0))
+    fl = FleetLink(0, s, f"udpin:127.0.0.1:{port}", own, np.array([[1, 1], [1, 3], [3, 1], [3, 3]]), np.array([5] * 4))
+    dialect = mavutil.current_dialect
+    monkeypatch.setenv("MAVLINK20", "1")  # the script speaks MAVLink 2, as the companions do
+    mavutil.set_dialect("common")
+    script = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=2, source_component=191)
+    try:
+        for _ in range(3):
+            for j in range(4):
+                script.mav.named_value_int_send(1000, f"D{j}".encode(), 5)
+        got = 0
+        for _ in range(50):
+            fl.poll(0.05)
+            got = sum(fl.stats[k] for k in ("unsigned", "implausible_total"))
+            if got >= 12:
+                break
+        assert fl.board.remaining == {0: 5, 1: 5, 2: 5, 3: 5}  # not one unit believed
+        assert fl.stats["unsigned" if signed else "implausible_total"] == 12
+    finally:
+        script.close()
+        fl.close()
+        own.close()
+        monkeypatch.delenv("MAVLINK20")
+        mavutil.set_dialect(dialect)
