@@ -233,7 +233,7 @@ def bench_autopilot(bundle: Path, decisions: int, rng: np.random.Generator, key:
     data = b""
     for i in range(decisions):
         t = (i + 1) * dt + 0.01
-        hj = int(i * s.p_hover * s.joules_per_unit / 100)  # a battery drains; it never refills
+        hj = i // 20  # a battery drains (slowly here, so thousands of decisions fit in it); it never refills
         frames = fleet_step(t, cells_all[i], hj, totals=(i % 4 == 0))
         frames_fleet = len(frames)
         for f in frames:

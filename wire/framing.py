@@ -62,6 +62,18 @@ class FrameReader:
                 i += 1  # resynchronise on the next byte
                 continue
             raw = bytearray(view[i:i + flen])  # one copy; pymavlink's decode wants a bytearray
+            if self.checker is not None:
+                # verify before decoding: a forged or unsigned frame costs one hash (~1 us), not a
+                # decode (~10 us), so a flood of them cannot eat the step (docs/security.md)
+                verdict = self.checker.verdict(raw, own_timestamp)
+                if verdict is not Verdict.GOOD:
+                    if not crc_ok(raw):  # not a frame at all: resynchronise on the next byte
+                        self.stats["bad_crc"] += 1
+                        i += 1
+                        continue
+                    self.stats[verdict.value] += 1
+                    i += flen
+                    continue
             try:
                 msg = self._decoder.decode(raw)  # checks length and CRC (decode does not modify raw)
             except Exception:  # MAVError, struct errors: anything a hostile frame provokes
@@ -72,11 +84,6 @@ class FrameReader:
             if isinstance(msg, mavlink.MAVLink_unknown):
                 self.stats["unknown_msgid"] += 1
                 continue
-            if self.checker is not None:
-                verdict = self.checker.verdict(raw, own_timestamp)
-                if verdict is not Verdict.GOOD:
-                    self.stats[verdict.value] += 1
-                    continue
             self.stats["frames"] += 1
             out.append(Frame(msg, raw))
         return out
@@ -89,6 +96,14 @@ class FrameReader:
         if flen is None or flen != len(raw):
             return False, None
         frame = bytearray(raw)
+        if self.checker is not None:  # verify before decoding, as in read()
+            verdict = self.checker.verdict(frame, own_timestamp)
+            if verdict is not Verdict.GOOD:
+                if not crc_ok(frame):
+                    self.stats["bad_crc"] += 1
+                    return False, None
+                self.stats[verdict.value] += 1
+                return True, None
         try:
             msg = self._decoder.decode(frame)
         except Exception:  # as in read(): anything a hostile frame provokes
@@ -97,11 +112,6 @@ class FrameReader:
         if isinstance(msg, mavlink.MAVLink_unknown):
             self.stats["unknown_msgid"] += 1
             return True, None
-        if self.checker is not None:
-            verdict = self.checker.verdict(frame, own_timestamp)
-            if verdict is not Verdict.GOOD:
-                self.stats[verdict.value] += 1
-                return True, None
         self.stats["frames"] += 1
         return True, Frame(msg, frame)
 
@@ -129,6 +139,21 @@ class FrameReader:
             self.stats["truncated"] += 1
             return None
         return flen
+
+
+def crc_ok(raw) -> bool:
+    """Whether a whole MAVLink frame's checksum holds (pymavlink's C CRC, with the message's
+    CRC_EXTRA), without decoding it: what tells a refused frame from bytes that only look like one."""
+    if len(raw) >= HEADER_LEN_V2 + CRC_LEN and raw[0] == MAGIC_V2:
+        msgid, end = raw[7] | raw[8] << 8 | raw[9] << 16, HEADER_LEN_V2 + raw[1]
+    elif len(raw) >= HEADER_LEN_V1 + CRC_LEN and raw[0] == MAGIC_V1:
+        msgid, end = raw[5], HEADER_LEN_V1 + raw[1]
+    else:
+        return False
+    info = mavlink.mavlink_map.get(msgid)
+    if info is None or end + CRC_LEN > len(raw):
+        return False
+    return mavlink.x25crc(bytes(raw[1:end]) + bytes([info.crc_extra])).crc == (raw[end] | raw[end + 1] << 8)
 
 
 def pack_datagrams(packets: list[bytes], max_bytes: int = MAX_DATAGRAM) -> list[bytes]:

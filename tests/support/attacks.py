@@ -106,6 +106,8 @@ def fly(s: Scenario, *, seed: int = 0, key: bytes | None = None, attack=None, lo
     """One mission of :class:`GreedyRuntime` companions; ``attack(flight) -> Attacker`` joins the
     fleet radio. Returns (summaries, truth, records, flight, attacker)."""
     missions = sample_missions(s, 1, seed)
+    if log_dir is not None:
+        Path(log_dir).mkdir(parents=True, exist_ok=True)
     config = AgentConfig(start_at=mission_epoch(s), max_steps=max_steps)
     flight = SimFlight([GreedyRuntime(s, k) for k in range(s.n_drones)], log_dir=log_dir, config=config,
                        missions=missions, seed=seed, signing_key=key, links="vehicle", **kw)
