@@ -25,11 +25,11 @@ from sitl_bridge.clock import ManualClock
 from sitl_bridge.endpoints import FleetNetwork, UdpEndpoint, VehicleRouter
 from sitl_bridge.fleet import Fleet
 from sitl_bridge.memnet import MemoryNet
+from wire.address import companion_port
 from wire.tlog import TlogWriter
 
 FLEET_ADDRESS = ("127.0.0.1", 5760)  # in the memory network only; no real port is bound
-#: drone k's companion listens at COMPANION_BASE_PORT + k of the memory network
-COMPANION_BASE_PORT = 14551
+# drone k's companion listens at wire.address.companion_port(k) of the memory network, as on loopback
 ROUTER_ADDRESS = ("127.0.0.1", 5761)
 HUB_ADDRESS = ("127.0.0.1", 5762)
 #: the Unix time a simulated flight's tlogs count from (a fixed instant: the same flight, the same files)
@@ -60,9 +60,9 @@ class _SendTo:
 def memory_link(net: MemoryNet, clock: ManualClock, drone: int, n: int, speed: float,
                 signing_key: bytes | None = None) -> Link:
     """An onboard Link whose socket is a memory endpoint and whose wall clock is ``clock``:
-    drone k's companion at COMPANION_BASE_PORT + k, or (a second companion for the same drone,
+    drone k's companion at ``companion_port(k)``, or (a second companion for the same drone,
     as the one-brain tests start) the next port of the memory network that is free."""
-    port = COMPANION_BASE_PORT + drone
+    port = companion_port(drone)
     while ("127.0.0.1", port) in net.queues:
         port += 1000
     address = ("127.0.0.1", port)

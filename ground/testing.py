@@ -10,15 +10,17 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from wire.address import free_udp_port
+from wire.address import LOOPBACK, gcs_address
+from wire.sockets import free_udp_port, udp_socket
 
 from sitl_bridge.fleet import Fleet
 
 from .pilot import ScriptedPilot, SimPort
 from .simflight import SimFlight
 
-#: where the simulated pilot listens in the memory network (no real port is bound)
-SIM_PILOT_ADDRESS = ("127.0.0.1", 14550)
+#: where the simulated pilot listens in the memory network (no real port is bound): a ground
+#: station's default port, as a real pilot would
+SIM_PILOT_ADDRESS = gcs_address()
 #: simulated seconds per step of a simulated pilot's flight (the real-time fleet ticks at most 50 ms apart)
 SIM_STEP_S = 0.05
 
@@ -27,7 +29,7 @@ SIM_STEP_S = 0.05
 def fleet_and_pilot(scenario, speed=10.0, key=None, pilot_key="same", **fleet_kw):
     port = free_udp_port()
     pilot = ScriptedPilot(port, scenario.n_drones, key=key if pilot_key == "same" else pilot_key, speed=speed)
-    fleet = Fleet(scenario, speed=speed, outs=[("127.0.0.1", port)], signing_key=key, **fleet_kw).start()
+    fleet = Fleet(scenario, speed=speed, outs=[(LOOPBACK, port)], signing_key=key, **fleet_kw).start()
     try:
         assert pilot.wait(lambda: all(pilot.get(k, "HEARTBEAT") for k in range(1, scenario.n_drones + 1)), 10)
         yield fleet, pilot
@@ -63,9 +65,7 @@ class RawListener:
     """A bare UDP socket and a pymavlink parser: every packet with its arrival time."""
 
     def __init__(self) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.05)
+        self.sock = udp_socket((LOOPBACK, 0), timeout=0.05)
         self.port = self.sock.getsockname()[1]
         self.parser = mavlink.MAVLink(None)
         self.parser.robust_parsing = True

@@ -24,6 +24,7 @@ import tty
 
 from mission.errors import InputError
 from wire.address import Address, Kind, parse_address
+from wire.sockets import tcp_connect, udp_socket
 
 #: how long a TCP connect may keep being refused before it is an error (the router may start late)
 TCP_CONNECT_S = 5.0
@@ -36,19 +37,16 @@ class UdpTransport:
     stream = False
 
     def __init__(self, address: Address, flag: str, reply_all: bool = False) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.dest = None
         try:
             if address.kind is Kind.UDPIN:
-                self.sock.bind(address.hostport)
+                self.sock = udp_socket(address.hostport)
             else:
-                self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)  # a mesh radio's broadcast address
-                self.sock.bind(("0.0.0.0" if not address.host.startswith("127.") else "127.0.0.1", 0))
                 self.dest = (socket.gethostbyname(address.host), address.port)
+                local = "0.0.0.0" if not address.host.startswith("127.") else "127.0.0.1"
+                self.sock = udp_socket((local, 0), broadcast=True)  # a mesh radio's broadcast address
         except OSError as exc:
-            self.sock.close()
             raise InputError(f"{flag} {address}: {exc.strerror}") from None
-        self.sock.setblocking(False)
         self.reply_all = reply_all
         self.heard: list[tuple[str, int]] = []
 
@@ -92,17 +90,12 @@ class TcpTransport:
         end = time.monotonic() + connect_s
         while True:
             try:
-                self.sock = socket.create_connection(address.hostport, timeout=1.0)
+                self.sock = tcp_connect(address.hostport, timeout=1.0)
                 break
             except OSError as exc:
                 if time.monotonic() >= end:
                     raise InputError(f"{flag} {address}: cannot connect ({exc.strerror or exc})") from None
                 time.sleep(0.1)
-        self._setup()
-
-    def _setup(self) -> None:
-        self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self.sock.setblocking(False)
 
     def fileno(self) -> int:
         return self.sock.fileno()
@@ -115,12 +108,11 @@ class TcpTransport:
             return
         self._next_dial = time.monotonic() + 1.0
         try:
-            sock = socket.create_connection(self.address.hostport, timeout=0.2)
+            sock = tcp_connect(self.address.hostport, timeout=0.2)
         except OSError:
             return
         self.sock.close()
         self.sock = sock
-        self._setup()
 
     def recvfrom(self, n: int = 65535):
         try:

@@ -35,6 +35,7 @@ from mission.errors import InputError
 from wire.framing import MAX_DATAGRAM, FrameReader, pack_datagrams
 from wire.ids import COMPANION_COMPONENT, VEHICLE_COMPONENT, LinkDirection
 from wire.signing import Verdict, load_key, sign_outgoing, signing_timestamp
+from wire.sockets import FLEET_BUFFER_BYTES, udp_socket
 
 from .clock import SimClock
 from .commands import CommandHandler
@@ -147,15 +148,10 @@ class Fleet:
         if self._started:
             raise RuntimeError("the fleet is already started")
         if sock is None:
-            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             try:
-                sock.bind(self.bind)
+                sock = udp_socket(self.bind, buffer_bytes=FLEET_BUFFER_BYTES)
             except OSError as exc:
-                sock.close()
                 raise InputError(f"cannot bind the fleet's UDP socket to {self.bind[0]}:{self.bind[1]}: {exc.strerror}") from None
-            sock.setblocking(False)
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self._sock = sock
         self.clock = SimClock(self.speed, source)
         for k in range(self.scenario.n_drones):

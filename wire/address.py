@@ -13,11 +13,12 @@ the flag, the text and the expected form.
 from __future__ import annotations
 
 import re
-import socket
 from dataclasses import dataclass
 from enum import Enum
 
 from mission.errors import InputError
+
+from .sockets import free_udp_port  # noqa: F401 -- made in wire/sockets.py; imported from here by older code
 
 #: baud rates a serial link may use (the standard ones ArduPilot's SERIALn_BAUD offers)
 BAUD_RATES = (9600, 19200, 38400, 57600, 100000, 111100, 115200, 230400, 256000, 460800, 500000, 921600,
@@ -148,9 +149,3 @@ def _serial(text: str, bad) -> Address:
         raise bad(f"baud {baud} is not one of {', '.join(map(str, BAUD_RATES))}")
     return Address(Kind.SERIAL, device=m.group(1), baud=baud)
 
-
-def free_udp_port(host: str = "127.0.0.1") -> int:
-    """A UDP port that was free a moment ago (tests and one-machine flights pick endpoints with it)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind((host, 0))
-        return s.getsockname()[1]
