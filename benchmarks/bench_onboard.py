@@ -312,15 +312,17 @@ def side_by_side(pairs) -> str:
 
 def signed_side_by_side(pairs) -> str:
     """Unsigned and signed autopilot+fleet runs of one scenario, interleaved in one process."""
-    out = ["| scenario | drones | unsigned wall p50 ms | wall p99 ms | CPU p99 ms | fleet parse p50 ms | "
-           "signed wall p50 ms | wall p99 ms | CPU p99 ms | fleet parse p50 ms | signing + checks: CPU p99 cost | "
-           "frames refused (signed run) |",
-           "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+    out = ["| scenario | drones | unsigned wall p50 ms | wall p99 ms | CPU p50 ms | CPU p99 ms | fleet parse p50 ms | "
+           "signed wall p50 ms | wall p99 ms | CPU p50 ms | CPU p99 ms | fleet parse p50 ms | "
+           "signing + checks: CPU p50 / p99 cost | frames refused (signed run) |",
+           "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
     for u, g in pairs:
-        cost = (g["cpu_p99"] - u["cpu_p99"]) / u["cpu_p99"] * 100
-        out.append(f"| {u['scenario']} | {u['drones']} | {u['p50']:.3f} | {u['p99']:.3f} | {u['cpu_p99']:.3f} | "
-                   f"{u['fleet_p50']:.3f} | {g['p50']:.3f} | {g['p99']:.3f} | {g['cpu_p99']:.3f} | "
-                   f"{g['fleet_p50']:.3f} | {cost:+.1f} % | {g['refused'] or 'none'} |")
+        c50 = (g["cpu_p50"] - u["cpu_p50"]) / u["cpu_p50"] * 100
+        c99 = (g["cpu_p99"] - u["cpu_p99"]) / u["cpu_p99"] * 100
+        out.append(f"| {u['scenario']} | {u['drones']} | {u['p50']:.3f} | {u['p99']:.3f} | {u['cpu_p50']:.3f} | "
+                   f"{u['cpu_p99']:.3f} | {u['fleet_p50']:.3f} | {g['p50']:.3f} | {g['p99']:.3f} | "
+                   f"{g['cpu_p50']:.3f} | {g['cpu_p99']:.3f} | {g['fleet_p50']:.3f} | {c50:+.1f} % / {c99:+.1f} % | "
+                   f"{g['refused'] or 'none'} |")
     return "\n".join(out)
 
 

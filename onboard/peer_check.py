@@ -102,7 +102,7 @@ class Track:
         self.dwell = [0.0] * n_tasks       # simulated seconds seen at each task's cell
         self.seq: int | None = None
         self.seq_at = -math.inf
-        self.last_raw: bytes | None = None
+        self.last_raw: bytes | bytearray | None = None
         self.hint: int | None = None  # the number of the stream's latest good frame that told nothing new
         self.strikes: deque = deque()
         self.quarantined = False
@@ -142,7 +142,7 @@ class PeerCheck:
             return True
         delta = (seq - t.seq) & 0xFF
         if delta == 0:
-            if bytes(raw) == t.last_raw:
+            if raw == t.last_raw:
                 self.stats["duplicate"] += 1  # a radio that delivers twice
             else:
                 self.stats["two_sources"] += 1  # one number, two contents: two senders on one id
@@ -169,7 +169,7 @@ class PeerCheck:
         t, seq, raw, now = self._pending
         if t.seq is not None and now - t.seq_at > self.limits.handover_s:
             self.stats["seq_restart"] += 1  # a restarted sender, or a stream back after a long loss
-        t.seq, t.seq_at, t.last_raw, t.hint = seq, now, bytes(raw), None
+        t.seq, t.seq_at, t.last_raw, t.hint = seq, now, raw, None  # the reader's own copy of the frame
 
     # ------------------------------------------------------------------ claims
     def position(self, sysid: int, north: float, east: float, down: float, ms: int, now: float) -> bool:

@@ -35,8 +35,10 @@ def clean(tmp_path_factory):
 
 
 def _check(truth, records, base) -> None:
+    """Every task done, every drone home, and (``base`` given) not one decision changed."""
     assert truth["all_tasks_done"] and truth["all_home"], {k: truth[k] for k in ("tasks_done", "all_home")}
-    assert decisions(records) == base  # not one decision changed
+    if base is not None:
+        assert decisions(records) == base
 
 
 @pytest.mark.parametrize("signed", [False, True], ids=["unsigned", "signed"])
@@ -66,7 +68,7 @@ def test_a_leaked_key_still_forges_no_task_total(tmp_path, clean):
 
 
 @pytest.mark.parametrize("signed", [False, True], ids=["unsigned", "signed"])
-def test_a_replayed_capture_of_a_real_flight_changes_no_decision(tmp_path, clean, signed):
+def test_a_replayed_capture_of_a_real_flight_is_refused_and_the_mission_completes(tmp_path, clean, signed):
     s = presets.get("paper-fixed")
     key = KEY if signed else None
     listen = lambda f: Attacker(f, lambda att, flight, now: [], start_s=0.0)  # noqa: E731 -- record only
@@ -75,13 +77,17 @@ def test_a_replayed_capture_of_a_real_flight_changes_no_decision(tmp_path, clean
     assert len(capture) > 1000
     _, truth, records, flight, att = fly(s, key=key, log_dir=tmp_path / "second",
                                          attack=lambda f: Attacker(f, replay_of(capture, 0.0), every_s=0.05, start_s=0.0))
-    _check(truth, records, clean["signed" if signed else "unsigned"])
     counts = refused(flight)
     assert att.sent_frames > 1000
-    if signed:  # older signing timestamps than the streams' last: replays
+    if signed:  # older signing timestamps than the streams' last: replays, and no decision changed
+        _check(truth, records, clean["signed"])
         assert counts["replayed"] + counts.get("stale", 0) > 1000
-    else:  # the old numbering and the old positions: not the stream, or not plausible
-        assert counts["seq_jump"] + counts.get("stale_values", 0) + counts.get("duplicate", 0) > 1000
+    else:
+        # the same deterministic mission again: the capture's numbers line up with the live streams,
+        # so it is a sender on the peers' own numbering that contradicts them; they are quarantined
+        # and planned without, and the mission still completes (docs/security.md, "Attacks tried")
+        _check(truth, records, None)
+        assert counts["seq_jump"] + counts.get("two_sources", 0) > 1000 and counts["quarantines"] > 0
 
 
 @pytest.mark.slow
@@ -93,7 +99,9 @@ def test_a_flood_of_junk_is_dropped(tmp_path, clean, signed):
     key = KEY if signed else None
     _, truth, records, flight, att = fly(s, key=key, log_dir=tmp_path,
                                          attack=lambda f: Attacker(f, _bounded(flood(), f.fleet_start + 20.0)))
-    _check(truth, records, clean["signed" if signed else "unsigned"])
+    # signed, the junk changes nothing; unsigned, its well formed frames with random numbers hit a
+    # peer's stream often enough to quarantine it for a while: the mission still completes
+    _check(truth, records, clean["signed"] if signed else None)
     counts = refused(flight)
     assert att.sent_frames > 5000  # datagrams of 30 frames
     assert counts["garbage_bytes"] > 0
