@@ -93,21 +93,13 @@ int main(int argc, char **argv)
 }
 """
 
-#: built for this machine as numpy's BLAS dispatches to it; C99 mode keeps GCC from contracting into FMAs,
-#: so the sums are the ones the parity gate checked
-CFLAGS = ["-std=c99", "-O3", "-march=native"]
-
 
 def build_harness(c_dir: Path, work: Path) -> Path:
-    from export.targets.host_c import find_cc
+    """The timing harness linked with the generated C, built where every host build is (export/targets/host_c.py)."""
+    from export.targets.host_c import compile_program
 
     (work / "bench_main.c").write_text(HARNESS)
-    exe = work / "modn_c_bench"
-    cmd = [find_cc(), *CFLAGS, "-I", str(c_dir), "-o", str(exe), str(work / "bench_main.c"), str(Path(c_dir) / "modn_policy.c")]
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-    if p.returncode != 0:
-        raise RuntimeError(f"building the C timing harness failed: {p.stderr[-1500:]}")
-    return exe
+    return compile_program(c_dir, work / "bench_main.c", work / "modn_c_bench")
 
 
 def _stats(ns) -> dict:
@@ -117,7 +109,7 @@ def _stats(ns) -> dict:
 
 def measure(c_dir: Path, bundle: Path, drone: int = 0, repeats: int = 2000, rounds: int = 10, seed: int = 0) -> dict:
     """C (act / decide / fleet) and numpy (act / decide) medians, interleaved in ``rounds``."""
-    from export.targets.host_c import pack_state, state_type
+    from export.targets.host_c import TIMING_CFLAGS, pack_state, state_type
     from export.targets.states import sample_world_states
     from onboard.runtime import load_bundle
     from onboard.shield import Shield
@@ -167,6 +159,6 @@ def measure(c_dir: Path, bundle: Path, drone: int = 0, repeats: int = 2000, roun
                          "peak_rss_mb": float(np.median([c[1]["peak_rss_kb"] for c in cold])) / 1024,
                          "runs": len(cold), "heavy_imports": []}
     out["protocol"] = (f"{per_round * rounds} calls per kind in {rounds} interleaved rounds, each timed alone "
-                       f"(C: clock_gettime in the harness, cc {' '.join(CFLAGS)}; numpy: perf_counter_ns); "
+                       f"(C: clock_gettime in the harness, cc {' '.join(TIMING_CFLAGS)}; numpy: perf_counter_ns); "
                        "act = encode + forward + argmax, decide = act + shield")
     return out

@@ -27,6 +27,8 @@ TARGETS = ("c", "lua")
 QUANTS = ("float32", "int8")
 DEFAULT_STATES = 1000
 CALIBRATION_SEED_OFFSET = 1_000_003  # calibration states are drawn apart from the parity states
+#: GPTQ's second moments settle by here (trained paper-fixed: 98.3 % agreement at 1000, 98.8 % at 10 000)
+CALIBRATION_STATES = 10_000
 
 
 def representable(manifest: dict[str, Any], bundle: Path, target: str) -> None:
@@ -81,7 +83,7 @@ def _generate_c(s: Scenario, rt, drones, quant: str, margin: float, note: str, s
     float_bytes = sum(float_flash_bytes(L) for L in layers.values())
     nets: dict[int, list] = layers
     if quant == "int8":
-        calib = sample_world_states(s, max(200, n_states), seed + CALIBRATION_SEED_OFFSET).obs(s)
+        calib = sample_world_states(s, CALIBRATION_STATES, seed + CALIBRATION_SEED_OFFSET).obs(s)
         nets = quantise_fleet(layers, calib)
         weight_bytes = sum(q.flash_bytes(weights) for L in nets.values() for q in L)
     else:

@@ -1,7 +1,9 @@
-"""The generated C compiled on this machine with ``cc`` and called through ctypes.
+"""The generated C built on this machine with ``cc``: the one place the host build lives.
 
-Used by the export-time parity gate and by ``modn bench``. The state struct is mirrored
-field by field and checked against ``modn_state_bytes()`` so a layout slip cannot pass.
+A shared library called through ctypes (the export-time parity gate, tests, `modn bench`'s
+host checks) and a program linked with a harness (bench/c_host.py's timing harness). The
+state struct is mirrored field by field and checked against ``modn_state_bytes()`` so a
+layout slip cannot pass.
 """
 from __future__ import annotations
 
@@ -20,6 +22,9 @@ from .c_gen import SOURCE
 
 #: strict C99: the target must build with any conforming compiler, warnings are errors
 CFLAGS = ["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-O3"]
+#: for timing on this machine as numpy's BLAS dispatches to it; C99 mode keeps GCC from contracting
+#: into FMAs, so the sums are the ones the parity gate checked
+TIMING_CFLAGS = ["-std=c99", "-O3", "-march=native"]
 
 
 def find_cc() -> str:
@@ -31,11 +36,24 @@ def find_cc() -> str:
                      "generated code on this machine; install one (Debian: apt-get install -y gcc)")
 
 
-def compile_shared(c_dir: Path, out: Path, timeout_s: float = 300) -> Path:
-    cmd = [find_cc(), *CFLAGS, "-fPIC", "-shared", "-o", str(out), str(Path(c_dir) / SOURCE), "-I", str(c_dir)]
+def _cc(args: list[str], what: str, timeout_s: float) -> None:
+    cmd = [find_cc(), *args]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
     if p.returncode != 0:
-        raise RuntimeError(f"the generated C does not compile ({' '.join(cmd)}):\n{p.stderr[-2000:]}")
+        raise RuntimeError(f"{what} does not compile ({' '.join(cmd)}):\n{p.stderr[-2000:]}")
+
+
+def compile_shared(c_dir: Path, out: Path, timeout_s: float = 300) -> Path:
+    """The generated C as a shared library (strict C99 flags)."""
+    _cc([*CFLAGS, "-fPIC", "-shared", "-o", str(out), str(Path(c_dir) / SOURCE), "-I", str(c_dir)],
+        "the generated C", timeout_s)
+    return out
+
+
+def compile_program(c_dir: Path, main_c: Path, out: Path, flags=TIMING_CFLAGS, timeout_s: float = 600) -> Path:
+    """The generated C linked with the program ``main_c`` (e.g. a timing harness)."""
+    _cc([*flags, "-I", str(c_dir), "-o", str(out), str(main_c), str(Path(c_dir) / SOURCE)],
+        f"{Path(main_c).name} with the generated C", timeout_s)
     return out
 
 

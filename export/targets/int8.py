@@ -137,7 +137,7 @@ def _check_accumulator(layers) -> None:
     n_in_max = max(w.shape[0] for w, _ in layers)
     if W_MAX * ACT_MAX * 4 * groups(n_in_max) >= 2**31:
         raise InputError(f"the int8 target cannot represent this bundle: a layer with {n_in_max} inputs could "
-                         f"overflow the int32 accumulator (at most {2**31 // (W_MAX * ACT_MAX) - 3} inputs)")
+                         f"overflow the int32 accumulator (at most {max(0, 4 * ((2**31 - 1) // (W_MAX * ACT_MAX) // 4))} inputs)")
 
 
 def _check_sum_range(n_in: int, bias: np.ndarray, i: int) -> None:

@@ -63,15 +63,32 @@ def source(s: Scenario, nets: dict[int, list], margin: float, note: str) -> str:
     pkg = resources.files("export.targets")
     body = pkg.joinpath("templates/modn_policy.lua").read_text(encoding="utf-8")
     glue = pkg.joinpath("templates/ardupilot_glue.lua").read_text(encoding="utf-8")
-    widest = max(w.shape[0] for layers in nets.values() for w, _ in layers)
+    shapes = [w.shape for w, _ in next(iter(nets.values()))]
     subs = {"@@DRONE@@": str(min(nets)), "@@CELL_M@@": _num(s.cell_size_m), "@@ALT_M@@": _num(s.altitude_m),
             "@@STEP_MS@@": str(int(round(s.step_seconds * 1000))), "@@UNITS_PER_J@@": _num(1.0 / s.joules_per_unit),
-            "@@B_UNITS@@": _num(s.battery), "@@ROWS_PER_TICK@@": str(rows_per_tick(widest)),
+            "@@B_UNITS@@": _num(s.battery), "@@ROWS_PER_TICK@@": str(rows_per_tick(shapes)),
             "@@STALE_MS@@": str(int(round(3 * s.step_seconds * 1000)))}
     for k, v in subs.items():
         glue = glue.replace(k, v)
     return (body.replace("@@FILE@@", LUA).replace("@@NOTE@@", note)
             .replace("@@DATA@@", data_chunk(s, nets, margin)).replace("@@GLUE@@", glue))
+
+
+#: the encoder segments templates/modn_policy.lua's M.encode implements (mission.encoder.SEGMENTS, by
+#: name and action encoding): a scenario with any other is refused rather than encoded wrongly
+LUA_SEGMENTS = ("task_cells", "drone_cells", "last_actions/scaled", "last_actions/onehot", "remaining", "battery", "reach")
+
+
+def check_segments(s: Scenario) -> None:
+    from mission.encoder import layout
+    from mission.errors import InputError
+
+    from .c_gen import segment_key
+
+    for seg in layout(s):
+        if segment_key(s, seg["name"]) not in LUA_SEGMENTS:
+            raise InputError(f"the Lua target has no encoder for segment {segment_key(s, seg['name'])!r} of "
+                             "mission/encoder.py; add it to templates/modn_policy.lua and lua_gen.LUA_SEGMENTS")
 
 
 def generate_lua(s: Scenario, rt, drones, margin: float, note: str, stage, seed: int, n_states: int) -> dict:
@@ -80,6 +97,7 @@ def generate_lua(s: Scenario, rt, drones, margin: float, note: str, stage, seed:
     from .lua_parity import lua_parity
     from .states import sample_world_states
 
+    check_segments(s)
     nets = {d: rt.layers(d) for d in drones}
     (stage / LUA).write_text(source(s, nets, margin, note), encoding="utf-8")
     parity = lua_parity(s, rt, stage / LUA, drones, sample_world_states(s, n_states, seed), margin)
@@ -87,5 +105,5 @@ def generate_lua(s: Scenario, rt, drones, margin: float, note: str, stage, seed:
         failed = [k for k, ok in parity["checks"].items() if not ok]
         raise InputError(f"the Lua target fails its parity gate ({'; '.join(failed)}); nothing written")
     return {"files": [LUA], "drones": list(drones), "shield_margin": margin, "seed": seed,
-            "rows_per_tick": rows_per_tick(max(w.shape[0] for L in nets.values() for w, _ in L)),
+            "rows_per_tick": rows_per_tick([w.shape for w, _ in next(iter(nets.values()))]),
             "parity": parity}

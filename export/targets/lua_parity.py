@@ -16,13 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
+from export.parity import MAX_ABS_DQ, compare
 from mission import Scenario
 from mission.errors import InputError
 
 from .lua_budget import VM_BUDGET, rows_per_tick
-from .states import ARGMAX_GAP, WorldStates, onboard_decisions
+from .states import WorldStates, onboard_decisions
 
-MAX_ABS_DQ = 1e-5
 LUA_BIN = "lua5.3"
 
 DRIVER = r"""
@@ -133,25 +133,26 @@ def run_lua(lua_file: Path, s: Scenario, states: WorldStates, obs: np.ndarray, r
 def lua_parity(s: Scenario, rt, lua_file: Path, drones, states: WorldStates, margin: float) -> dict:
 
     obs = states.obs(s)
-    rows = rows_per_tick(max(w.shape[0] for w, _ in rt.layers(rt.drones[0])))
+    rows = rows_per_tick([w.shape for w, _ in rt.layers(drones[0])])
     got = run_lua(Path(lua_file), s, states, obs, rows)
     q_ref, executed, alternative = onboard_decisions(s, rt, states, drones, margin)
-    top2 = np.sort(q_ref, axis=-1)[..., -2:]
-    decisive = top2[..., 1] - top2[..., 0] > ARGMAX_GAP
-    mismatch = (got["q"].argmax(-1) != q_ref.argmax(-1)) & decisive
+    cmp = compare(q_ref, got["q"])  # the same comparison as every other artifact's (export/parity.py)
     decide_ok = (got["decide"] == executed) | (got["decide"] == alternative)
     vm = got["vm_instructions"]
     report = {"states": len(states), "drones": list(drones),
               "encoder_max_abs_diff": float(np.abs(got["obs"] - obs.astype(np.float64)).max()),
-              "max_abs_dq": float(np.abs(got["q"] - q_ref.astype(np.float64)).max()),
-              "argmax_checked": int(decisive.sum()), "argmax_mismatch": int(mismatch.sum()),
+              "max_abs_dq": cmp["max_abs_dq"], "argmax_checked": cmp["argmax_checked"],
+              "argmax_mismatch": cmp["argmax_mismatch"],
+              "whole_decision_in_one_call": rows >= sum(w.shape[1] for w, _ in rt.layers(drones[0])),
               "decide_equal_onboard": int((got["decide"] == executed).sum()),
               "decide_mismatch": int((~decide_ok).sum()),
               "vm_instructions": vm, "rows_per_tick": rows, "vm_budget": VM_BUDGET}
     report["checks"] = {"encoder exact": report["encoder_max_abs_diff"] == 0.0,
-                        f"max |dQ| <= {MAX_ABS_DQ:g}": report["max_abs_dq"] <= MAX_ABS_DQ,
-                        "same argmax where the top-two gap > 1e-4": report["argmax_mismatch"] == 0,
+                        f"max |dQ| <= {MAX_ABS_DQ:g}, the same argmax where the top-two gap > 1e-4": cmp["passed"],
                         "decide = onboard shielded action": report["decide_mismatch"] == 0,
                         f"every step() call under {VM_BUDGET} VM instructions": vm["max_per_step_call"] < VM_BUDGET}
+    if report["whole_decision_in_one_call"]:
+        report["checks"][f"the whole decision in one call, under {VM_BUDGET} VM instructions"] = \
+            vm["decision_max"] < VM_BUDGET
     report["passed"] = all(report["checks"].values())
     return report

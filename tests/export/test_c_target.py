@@ -139,12 +139,25 @@ def test_an_encoder_segment_the_c_target_does_not_know_is_refused(bundle, tmp_pa
 def test_int8_under_the_bar_writes_nothing(bundle, tmp_path, monkeypatch):
     import export.targets.int8
 
-    monkeypatch.setattr(export.targets.int8, "W_MAX", 1)  # ternary weights: far under the bar
-    monkeypatch.setattr(export.targets.int8, "_gptq", lambda w, x, s_w: np.clip(np.round(w / s_w[:, None]), -1, 1)
+    monkeypatch.setattr(export.targets.int8, "W_MAX", 3)  # 3-bit weights, to nearest: far under the bar
+    monkeypatch.setattr(export.targets.int8, "_gptq", lambda w, x, s_w: np.clip(np.round(w / s_w[:, None]), -3, 3)
                         .astype(np.int8))
     out = tmp_path / "never"
     with pytest.raises(InputError, match="int8 C target fails its parity gate.*greedy agreement"):
         export_target(bundle, out, "c", quant="int8", parity_states=300)
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_an_accumulator_the_int8_path_cannot_hold_is_refused(bundle, tmp_path, monkeypatch, capsys):
+    import export.targets.int8
+
+    monkeypatch.setattr(export.targets.int8, "ACT_MAX", 2**24)  # 127 * 2^24 * 28 inputs > 2^31
+    out = tmp_path / "never"
+    with pytest.raises(SystemExit) as exit_:
+        main(["export", str(bundle), "--target", "c", "--quant", "int8", "--out", str(out)])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert "int32 accumulator" in err and len(err.splitlines()) == 1
     assert not out.exists() and list(tmp_path.iterdir()) == []
 
 
