@@ -34,9 +34,12 @@ def add_arguments(p) -> None:
                    help="C target weights: float32, or int8 with per-channel scales (default: float32)")
     p.add_argument("--drone", type=int, default=None, metavar="K",
                    help="generate drone K's network only (default: the whole fleet)")
-    p.add_argument("--int8-min-agreement", type=float, default=0.995, metavar="X",
+    p.add_argument("--int8-min-agreement", type=float, default=None, metavar="X",
                    help="int8 gate: least share of (state, drone) pairs whose greedy action equals float32's "
                         "(default: 0.995; recorded in the manifest)")
+    p.add_argument("--int8-weights", choices=("wide", "packed"), default="wide",
+                   help="int8 weight layout: int16 pairs for one SMLAD per two multiply-adds, or packed bytes "
+                        "(half the flash, SXTB16 first; default: wide)")
     p.add_argument("--target-states", type=int, default=1000,
                    help="world states for the target's parity gate (default: 1000)")
 
@@ -50,7 +53,7 @@ def run(args) -> int:
         manifest = export_target(args.run_dir, args.out, args.target, quant=args.quant, drone=args.drone,
                                  force=args.force, parity_states=args.target_states, seed=args.seed,
                                  checkpoint=args.checkpoint, parity_states_bundle=args.parity_states,
-                                 int8_min_agreement=args.int8_min_agreement)
+                                 int8_min_agreement=args.int8_min_agreement, int8_weights=args.int8_weights)
         print(json.dumps(manifest, indent=2) if args.json else target_summary(args.out, args.target, manifest))
         return 0
     if args.drone is not None or args.quant != "float32":
