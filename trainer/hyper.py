@@ -203,11 +203,12 @@ def _parse_bool(text: str) -> bool:
 
 def add_hyper_args(p: argparse.ArgumentParser) -> None:
     """One flag per field; the default is None so we can tell which ones the user set."""
-    g = p.add_argument_group("hyperparameters (defaults: --profile fast; paper values in brackets)")
+    g = p.add_argument_group(f"hyperparameters (defaults: --profile {DEFAULT_PROFILE}; paper values in brackets)")
     g.add_argument("--profile", choices=sorted(PROFILES), default=None,
-                   help="the defaults of every hyperparameter below: 'fast' (tuned here), 'wide' (fast with wider nets "
-                        "for random task cells) or 'paper' (the paper's numbers, docs/trainer.md) (default: fast)")
-    fast, paper = PROFILES["fast"], PROFILES["paper"]
+                   help="the defaults of every hyperparameter below: 'imitate' (DAgger against the optimum re-solved "
+                        "from every state; small scenarios), 'fast' (DQN tuned here), 'wide' (fast with wider nets for "
+                        f"random task cells) or 'paper' (the paper's numbers, docs/trainer.md) (default: {DEFAULT_PROFILE})")
+    fast, paper = PROFILES[DEFAULT_PROFILE], PROFILES["paper"]
     for f in dataclasses.fields(Hyper):
         flag = "--" + f.name.replace("_", "-")
         kind = {"int": int, "int | None": int, "float": float, "bool": _parse_bool, "str": str, "tuple[int, ...]": _parse_hidden}.get(str(f.type), _optional_float)
