@@ -198,7 +198,7 @@ def mcu_run(c_dir: Path, s: Scenario, drones: tuple[int, ...], states, b: Board,
 
 
 def mcu_section(bundle: Path, quant: str = "float32", drone: int | None = 0, n_states: int = 300,
-                targets=("cortex-m4", "cortex-m7"), seed: int = 0, int8_min_agreement: float = 0.995) -> dict:
+                targets=("cortex-m4", "cortex-m7"), seed: int = 0, int8_min_agreement: float | None = None) -> dict:
     """`modn bench`'s Cortex-M section: generate the C target from the bundle (with its host
     parity gate), run it on each board, and check the boards against the host."""
     from export.targets.build import export_target
@@ -232,5 +232,6 @@ def mcu_section(bundle: Path, quant: str = "float32", drone: int | None = 0, n_s
             r["passed"] = bool(r["decide_equal_host_c"] == dec.size and r["max_abs_dq_vs_host_c"] <= 1e-5 and
                                (quant == "int8" or r["decide_equal_onboard"] == dec.size))
             out[target] = r
-    return {"quant": quant, "drones": list(drones), "int8_agreement": info["parity"]["argmax_agreement"], "states": n_states, "weight_bytes": info["weight_bytes"],
+    return {"quant": quant, "drones": list(drones), "int8_agreement": info["parity"]["argmax_agreement"],
+            "kernel_host": info["parity"]["kernel"], "states": n_states, "weight_bytes": info["weight_bytes"],
             "float32_weight_bytes": info["float32_weight_bytes"], "targets": out}

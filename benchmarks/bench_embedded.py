@@ -26,25 +26,29 @@ from mission.errors import InputError
 
 
 def one(bundle: Path, name: str, tmp: Path, repeats: int, mcu_states: int) -> dict:
-    r: dict = {"scenario": name, "bundle": str(bundle)}
+    from onboard.runtime import load_bundle
+
+    r: dict = {"scenario": name, "bundle": str(bundle),
+               "macs": sum(int(w.size) for w, _ in load_bundle(bundle, drone=0).layers(0))}
     export_target(bundle, tmp / f"{name}-c", "c", parity_states=1000)
     r["host"] = measure(tmp / f"{name}-c", bundle, drone=0, repeats=repeats)
     try:
         m8 = export_target(bundle, tmp / f"{name}-c8", "c", quant="int8", parity_states=1000)
-        r["int8_gate"] = "passed at the default bar (99.5 %)"
+        r["int8_gate"] = "passed at the default bar (99.5 %; issue 28 asks 99.9 %)"
     except InputError as exc:  # report the miss, then measure the build with the bar lowered, flagged
         r["int8_gate"] = f"FAILED at the default bar: {exc}"
         m8 = export_target(bundle, tmp / f"{name}-c8", "c", quant="int8", parity_states=1000, int8_min_agreement=0.95)
     c8 = m8["targets"]["c"]
     r["int8"] = {k: c8[k] for k in ("weight_bytes", "float32_weight_bytes", "weight_bytes_ratio")}
-    r["int8"]["parity"] = {k: c8["parity"][k] for k in ("argmax_agreement", "argmax_agreement_where_gap_over_1pct_of_spread",
+    r["int8"]["parity"] = {k: c8["parity"][k] for k in ("argmax_agreement", "flips_max_rel_gap",
                                                           "q_regret_mean", "q_regret_max", "below_reserve")}
     r["mcu_float32_drone0"] = mcu_section(bundle, "float32", drone=0, n_states=mcu_states)["targets"]
     # the int8 build's costs do not depend on whether it met the bar; measured at the bar the gate used above
-    bar = 0.995 if r["int8_gate"].startswith("passed") else 0.95
+    bar = None if r["int8_gate"].startswith("passed") else 0.95
     r["mcu_int8_drone0"] = mcu_section(bundle, "int8", drone=0, n_states=mcu_states, int8_min_agreement=bar)["targets"]
     lua = export_target(bundle, tmp / f"{name}-lua", "lua", drone=0, parity_states=200)["targets"]["lua"]
     r["lua"] = {"rows_per_tick": lua["rows_per_tick"], **lua["parity"]["vm_instructions"],
+                "neurons": sum(int(b.size) for _, b in load_bundle(bundle, drone=0).layers(0)),
                 "decide_mismatch": lua["parity"]["decide_mismatch"], "max_abs_dq": lua["parity"]["max_abs_dq"]}
     return r
 
@@ -58,8 +62,8 @@ def markdown(rows: list[dict], argv: str, machine: str) -> str:
         out.append(f"| {r['scenario']} | {h['numpy_act']['median_us']:.1f} | {h['c_act']['median_us']:.2f} | "
                    f"{h['numpy_act']['median_us'] / h['c_act']['median_us']:.1f}x | {h['numpy_decide']['median_us']:.1f} | "
                    f"{h['c_decide']['median_us']:.2f} | {h['numpy_decide']['median_us'] / h['c_decide']['median_us']:.0f}x |")
-    out += ["", "| scenario | build | board | flash B | RAM B | instructions / decision | network only | est. µs CPI 1 / 2 | decisions = host / onboard |",
-            "|---|---|---|---:|---:|---:|---:|---:|---:|"]
+    out += ["", "| scenario | build | board | flash B | RAM B | modn_decide instr. | modn_act instr. | multiply-adds | CMSIS-NN-class estimate (1-2 / MAC) | est. µs CPI 1 / 2 | decisions = host / onboard |",
+            "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         int8_label = "int8, drone 0" + ("" if r["int8_gate"].startswith("passed") else " (bar lowered, see below)")
         for label, sec in (("float32, drone 0", r["mcu_float32_drone0"]), (int8_label, r["mcu_int8_drone0"])):
@@ -68,22 +72,24 @@ def markdown(rows: list[dict], argv: str, machine: str) -> str:
                 continue
             for t, b in sec.items():
                 out.append(f"| {r['scenario']} | {label} | {t} @ {b['mhz']:g} MHz | {b['flash_bytes']} | {b['ram_bytes']} | "
-                           f"{b['instructions_per_decision']:.0f} | {b['instructions_network_only']:.0f} | "
+                           f"{b['instructions_per_decision']:.0f} | {b['instructions_act']:.0f} | {r['macs']} | "
+                           f"{r['macs']}-{2 * r['macs']} | "
                            f"{b['est_us']:.0f} / {b['est_us_cpi2']:.0f} | {b['decide_equal_host_c']} / "
                            f"{b['decide_equal_onboard']} of {b['pairs']} |")
-    out += ["", "| scenario | int8 / float32 weight bytes (fleet) | int8 greedy agreement | where top-two gap > 1 % of spread | Q regret mean / max | below reserve | int8 gate |",
+    out += ["", "| scenario | int8 / float32 weight bytes (fleet) | int8 greedy agreement | largest flipped top-two gap / Q spread | Q regret mean / max | below reserve | int8 gate |",
             "|---|---:|---:|---:|---:|---:|---|"]
     for r in rows:
         q, p = r["int8"], r["int8"]["parity"]
         out.append(f"| {r['scenario']} | {q['weight_bytes']} / {q['float32_weight_bytes']} = {q['weight_bytes_ratio']:.1%} | "
-                   f"{p['argmax_agreement']:.2%} | {p['argmax_agreement_where_gap_over_1pct_of_spread']:.2%} | "
+                   f"{p['argmax_agreement']:.2%} | {p['flips_max_rel_gap']:.2%} | "
                    f"{p['q_regret_mean']:.2g} / {p['q_regret_max']:.2g} | {p['below_reserve']} | {r['int8_gate'][:60]} |")
-    out += ["", "| scenario | Lua VM instructions / decision | most in one step() call | neurons per call | module heap KB | decisions differ |",
-            "|---|---:|---:|---:|---:|---:|"]
+    out += ["", "| scenario | Lua VM instructions / decision (median / max) | most in one step() call | neurons per call | calls per decision | module heap KB | decisions differ |",
+            "|---|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         lu = r["lua"]
-        out.append(f"| {r['scenario']} | {lu['decision_median']} | {lu['max_per_step_call']} | {lu['rows_per_tick']} | "
-                   f"{lu['module_heap_kb']:.0f} | {lu['decide_mismatch']} |")
+        out.append(f"| {r['scenario']} | {lu['decision_median']} / {lu['decision_max']} | {lu['max_per_step_call']} | "
+                   f"{lu['rows_per_tick']} | {-(-lu['neurons'] // lu['rows_per_tick'])} | {lu['module_heap_kb']:.0f} | "
+                   f"{lu['decide_mismatch']} |")
     return "\n".join(out)
 
 
@@ -91,6 +97,7 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--bundle", required=True, help="paper-fixed bundle (e.g. a trained one)")
     p.add_argument("--grid8-bundle", default=None, help="grid-8 bundle (default: export an untrained one)")
+    p.add_argument("--student-bundle", default=None, help="a paper-fixed student bundle (modn distill), measured too")
     p.add_argument("--repeats", type=int, default=2000, help="timed host decisions per kind")
     p.add_argument("--mcu-states", type=int, default=300, help="states run on each emulated board")
     p.add_argument("--out", default=None, help="write DIR/embedded.json and DIR/embedded.md")
@@ -102,6 +109,8 @@ def main() -> int:
             export_untrained(presets.get("grid-8"), g8, parity_states=500)
         rows = [one(Path(args.bundle), "paper-fixed", tmp, args.repeats, args.mcu_states),
                 one(g8, "grid-8 (K=26)", tmp, args.repeats, args.mcu_states)]
+        if args.student_bundle:
+            rows.append(one(Path(args.student_bundle), "paper-fixed student", tmp, args.repeats, args.mcu_states))
     text = markdown(rows, "python benchmarks/bench_embedded.py " + " ".join(sys.argv[1:]),
                     describe(machine_facts(), watch.result()))  # bench/machine.py
     print(text)
