@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import time
 
-from mission.errors import InputError
+from mission.settings import check_speed
 
 #: a stamp more than this far ahead of our estimate is refused (simulated seconds).
 MAX_JUMP_S = 120.0
@@ -35,8 +35,8 @@ class _RealTime:
 
 class SimClock:
     def __init__(self, speed: float | None = None, source=None):
-        if speed is not None and not (math.isfinite(speed) and speed > 0):
-            raise InputError(f"speed must be a positive number, got {speed!r}")
+        if speed is not None:
+            speed = check_speed(speed)  # the one speed rule (mission/settings.py)
         self.speed_hint = speed
         self.rate = speed or 1.0
         self._anchor: tuple[float, float] | None = None  # (sim seconds, wall seconds)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import time
 
-from mission.errors import InputError
+from mission.settings import check_speed
 
 
 class WallClock:
@@ -43,9 +43,7 @@ class ManualClock:
 
 class SimClock:
     def __init__(self, speed: float = 1.0, source=None) -> None:
-        if not speed > 0:
-            raise InputError(f"speed must be > 0 (got {speed!r})")
-        self.speed = float(speed)
+        self.speed = check_speed(speed)  # the one speed rule (mission/settings.py)
         self.source = source if source is not None else WallClock()
         self._wall0 = self.source.monotonic()
         self.unix0 = time.time()  # SYSTEM_TIME.time_unix_usec = unix0 + simulated time

@@ -32,6 +32,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from mission import Missions, Scenario, sample_missions
 from mission.errors import InputError
+from mission.settings import check_speed
 from wire.framing import MAX_DATAGRAM, FrameReader, pack_datagrams
 from wire.ids import COMPANION_COMPONENT, VEHICLE_COMPONENT, LinkDirection
 from wire.signing import Verdict, load_key, sign_outgoing, signing_timestamp
@@ -99,9 +100,7 @@ class Fleet:
         self.seed = seed
         self.missions = missions if missions is not None else sample_missions(scenario, 1, seed)
         self.world = World(scenario, self.missions)
-        self.speed = float(speed)
-        if not self.speed > 0:
-            raise InputError(f"speed must be > 0 (got {speed!r})")
+        self.speed = check_speed(speed)  # the one speed rule (mission/settings.py)
         self.outs = [(_resolve(h), int(p)) for h, p in (outs or [])]
         self.bind = bind
         self.key = load_key(signing_key) if signing_key is not None else None
