@@ -19,13 +19,13 @@ The bound, per drone, at a decision at simulated time t:
   costs P_H in the air) of each action executed since, each taking one step from its decision,
   plus P_H for the time decisions ran late (intervals longer than a step), counted up to the
   instant of the reading (it is older than the decision);
-* r = max(1, (D + E + r0 Q0) / (Q + Q0)): E is the measurement's error budget (two readings'
-  resolution and a share of a step's energy for the vehicle's timing), r0 Q0 a prudent prior
- (r0 = 1.25 while fewer than two hover steps of energy have been flown) that dominates only while little has been flown.
+* r = max(1, (D + E + r0 (Q0 - Q)+) / max(Q, Q0)): E is the measurement's error budget (the
+  100 J resolution of two readings and a share of a step's energy for the vehicle's timing); until
+  Q0 = two hover steps of energy have been flown, a prudent prior r0 = 2 (the largest drain the
+  study targets) stands in for the energy not yet seen.
 
 If the real drain is a constant factor r_true and the readings err by at most E, then D <= r_true
-Q_true + E with Q_true >= Q, so r >= r_true once Q0 is outweighed; the prior covers the first
-steps. Everything is computed from the world states the decisions were taken on and the
+Q_true + E, so r >= r_true once Q >= Q0; before that the prior covers drains up to r0. Everything is computed from the world states the decisions were taken on and the
 actions executed, which the tlog holds: ``ground/replay.py`` rebuilds r decision by decision.
 
 ``ratio_bound_exact`` is the same bound for the pure simulation (MissionEnv, where the measured
@@ -43,7 +43,7 @@ from mission.safety import clip_to_grid
 from mission.grid import DISPLACEMENT, IS_MOVE
 
 #: before the flight has shown anything, assume the pack may drain this much faster than modelled
-PRIOR_RATIO = 1.25
+PRIOR_RATIO = 2.0
 #: the prior fills in for the energy not yet observed, up to this many hover steps of it: after two
 #: steps of flight the bound is the data's alone
 PRIOR_STEPS = 2.0
