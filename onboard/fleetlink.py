@@ -206,7 +206,10 @@ class FleetLink:
         return accepted
 
     def _accept(self, frame, now: float) -> bool:
-        msg = frame.msg
+        """One frame: a ``Frame`` of our reader, or a message decoded elsewhere (ground/replay.py
+        feeds a tlog's), whose packed bytes pymavlink keeps."""
+        msg = getattr(frame, "msg", frame)
+        raw = frame.raw if msg is not frame else bytes(msg.get_msgbuf())
         src, comp = msg.get_srcSystem(), msg.get_srcComponent()
         if comp != COMPANION_COMPONENT or src == self.sysid:
             self.stats["foreign"] += 1  # our own echo, a ground station, a vehicle
@@ -222,7 +225,7 @@ class FleetLink:
         if handler is None:
             self.stats["ignored"] += 1
             return False
-        if not self.check.frame(src, msg.get_seq(), frame.raw, now):
+        if not self.check.frame(src, msg.get_seq(), raw, now):
             return False  # another sender on this id, or a duplicate (peer_check.py)
         news = handler(self, src, msg, now)
         if not news:
