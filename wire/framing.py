@@ -29,6 +29,13 @@ DROP_REASONS = ("garbage_bytes", "truncated", "bad_crc", "mavlink1", "unknown_ms
                 "unsigned", "bad_signature", "replayed", "stale")
 
 
+#: decoded frames kept for the other readers of this process (FrameReader._decode): the readers
+#: of one broadcast frame all read it within one tick of the simulated fleet, a few dozen frames
+#: for 26 drones; 1024 (about 1 MB) leaves room for bursts and duplicates
+DECODE_CACHE_FRAMES = 1024
+_DECODED: dict[bytes, object] = {}
+
+
 class Frame(NamedTuple):  # a tuple: one is made per frame on the hot path
     msg: object      # the decoded pymavlink message
     raw: bytearray   # the frame's bytes as received (signature included)
@@ -75,7 +82,7 @@ class FrameReader:
                     i += flen
                     continue
             try:
-                msg = self._decoder.decode(raw)  # checks length and CRC (decode does not modify raw)
+                msg = self._decode(raw)  # checks length and CRC (decode does not modify raw)
             except Exception:  # MAVError, struct errors: anything a hostile frame provokes
                 self.stats["bad_crc"] += 1
                 i += 1
@@ -105,7 +112,7 @@ class FrameReader:
                 self.stats[verdict.value] += 1
                 return True, None
         try:
-            msg = self._decoder.decode(frame)
+            msg = self._decode(frame)
         except Exception:  # as in read(): anything a hostile frame provokes
             self.stats["bad_crc"] += 1
             return False, None
@@ -114,6 +121,20 @@ class FrameReader:
             return True, None
         self.stats["frames"] += 1
         return True, Frame(msg, frame)
+
+    def _decode(self, raw: bytearray):
+        """pymavlink's decode of one whole frame, shared by every reader of this process: a frame
+        broadcast to K companions flown in one process (ground/simflight.py, `modn fly`) is decoded
+        once, not K times. The key is the whole frame, CRC and signature included, so a frame that
+        differs in any byte is decoded afresh; readers only read the message, never change it."""
+        key = bytes(raw)
+        msg = _DECODED.get(key)
+        if msg is None:
+            msg = self._decoder.decode(raw)
+            if len(_DECODED) >= DECODE_CACHE_FRAMES:
+                _DECODED.pop(next(iter(_DECODED)))  # the oldest entry: dicts keep insertion order
+            _DECODED[key] = msg
+        return msg
 
     def _frame_length(self, data: bytes, i: int) -> int | None:
         """The length of the frame starting at ``data[i]``, or None (counted) if none starts there."""
