@@ -345,7 +345,12 @@ class Agent:
                           reason="park: battery at the landing reserve at the base")
             self.log.write(record)
             self._tell(state, PARK_ACTION, now)
-            return self._enter_return("parked: battery at the landing reserve", now)
+            left = int(state.remaining.sum())
+            if left:  # the pack cannot do more safely: say so (docs/onboard.md, "The adaptive reserve")
+                self.counts["tasks_left_at_park"] = left
+                self.say(S.MAV_SEVERITY_WARNING, f"home with {left} task units left: reserve x{state.drain_ratio:.2f}")
+            return self._enter_return("parked: battery at the landing reserve"
+                                      + (f", {left} task units left (drain ratio {state.drain_ratio:.2f})" if left else ""), now)
         self.vehicle.apply(state.pos[k], executed, now)
         self.world.commit(state, executed)
         if self.fleet is not None:
@@ -480,4 +485,5 @@ class Agent:
             "clock_rate": round(self.link.clock.rate, 4),
             "link": dict(self.link.stats),
             "shield_margin": self.shield.margin,
+            "reserve": self.world.reserve.to_log() if self.shield.adaptive else "nominal",
         }
