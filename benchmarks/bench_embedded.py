@@ -110,7 +110,7 @@ def main() -> int:
         rows = [one(Path(args.bundle), "paper-fixed", tmp, args.repeats, args.mcu_states),
                 one(g8, "grid-8 (K=26)", tmp, args.repeats, args.mcu_states)]
         if args.student_bundle:
-            rows.append(one(Path(args.student_bundle), "paper-fixed student", tmp, args.repeats, args.mcu_states))
+            rows.append(one(Path(args.student_bundle), "paper-fixed 16x16", tmp, args.repeats, args.mcu_states))
     text = markdown(rows, "python benchmarks/bench_embedded.py " + " ".join(sys.argv[1:]),
                     describe(machine_facts(), watch.result()))  # bench/machine.py
     print(text)

@@ -108,6 +108,38 @@ C_SEGMENTS = {
 }
 
 
+#: the same segments straight to the int8 network's int16 input (modn_decide of an int8 build): the
+#: tables hold quantise_input(the float32 value), so the result equals quantising modn_encode's vector
+C_SEGMENTS_Q = {
+    "task_cells": "for (j = 0; j < MODN_N_TASKS; ++j) { xs[o++] = MODN_SPAN_Q[s->task_xy[j][0]]; xs[o++] = MODN_SPAN_Q[s->task_xy[j][1]]; }",
+    "drone_cells": "for (k = 0; k < MODN_N_DRONES; ++k) { xs[o++] = MODN_SPAN_Q[s->drone_xy[k][0]]; xs[o++] = MODN_SPAN_Q[s->drone_xy[k][1]]; }",
+    "last_actions/scaled": "for (k = 0; k < MODN_N_DRONES; ++k) xs[o++] = MODN_ACTION_Q[s->last_action[k]];",
+    "last_actions/onehot": "for (k = 0; k < MODN_N_DRONES; ++k) for (j = 0; j < MODN_N_ACTIONS; ++j) xs[o++] = j == s->last_action[k] ? MODN_ONE_Q : 0;",
+    "remaining": "for (j = 0; j < MODN_N_TASKS; ++j) xs[o++] = MODN_REMAINING_Q[s->remaining[j]];",
+    "battery": "for (k = 0; k < MODN_N_DRONES; ++k) { float b = s->battery[k] * MODN_INV_BATTERY_F; "
+               "b = b < -1.0f ? -1.0f : (b > 1.0f ? 1.0f : b); xs[o++] = (int32_t)q16(b * MODN_INV0); }",
+    "reach": "for (k = 0; k < MODN_N_DRONES; ++k) for (j = 0; j < 9; ++j) xs[o++] = MODN_SPAN_Q["
+             "nearest_open_task(s, clampi(s->drone_xy[k][0] + DX[j], 0, MODN_GRID - 1), "
+             "clampi(s->drone_xy[k][1] + DY[j], 0, MODN_GRID - 1))];",
+}
+
+
+def encoder_q_macro(s: Scenario, inv0: float) -> str:
+    """MODN_ENCODE_Q: the encoder into int16 values (xs, as int32), and its tables."""
+    from .int8 import quantise_input
+
+    n, L = s.grid_size, s.max_task_length
+    q = lambda v: quantise_input(np.asarray(v, np.float32), inv0).astype(np.int64)  # noqa: E731
+    tables = [f"#define MODN_INV0 {_f32(inv0)}", f"#define MODN_ONE_Q {int(q([1.0])[0])}",
+              _array("int32_t", "MODN_SPAN_Q", q((np.arange(n) * (1.0 / (n - 1))).astype(np.float32)), str, 12),
+              _array("int32_t", "MODN_REMAINING_Q", q((np.arange(L + 1) * (1.0 / L)).astype(np.float32)), str, 12)]
+    if s.action_encoding == "scaled":
+        tables.append(_array("int32_t", "MODN_ACTION_Q", q((np.arange(N_ACTIONS) * (1.0 / (N_ACTIONS - 1))).astype(np.float32)), str, 12))
+    body = " \\\n    ".join(C_SEGMENTS_Q[segment_key(s, seg["name"])] for seg in layout(s))
+    return ("\n".join(tables) + "\n/* the encoder straight to int16, generated from mission.encoder.layout(scenario) */\n"
+            "#define MODN_ENCODE_Q(s, xs, o) do { int j, k; \\\n    " + body + " \\\n    (void)j; (void)k; } while (0)\n")
+
+
 def segment_key(s: Scenario, name: str) -> str:
     return f"{name}/{s.action_encoding}" if name == "last_actions" else name
 
@@ -163,10 +195,16 @@ def _forward(widths: list[int], quant: str, inv0: str | None) -> str:
     if quant == "int8":
         g = [groups(w) for w in widths]
         calls.append(f"quantise_obs(obs, {inv0}, (h)[0], {widths[0]}, {g[0]})")
+        calls.append("MODN_FORWARD_INT(net, h, q)")
+        ints = []
         for i in range(n):
             src = f"(h)[{i % 2}]"
-            calls.append(f"dense_last(&(net)[{i}], {src}, (q), {g[i]}, {widths[i + 1]})" if i == n - 1 else
-                         f"dense_hidden(&(net)[{i}], {src}, (h)[{(i + 1) % 2}], {g[i]}, {widths[i + 1]}, {g[i + 1]})")
+            ints.append(f"dense_last(&(net)[{i}], {src}, (q), {g[i]}, {widths[i + 1]})" if i == n - 1 else
+                        f"dense_hidden(&(net)[{i}], {src}, (h)[{(i + 1) % 2}], {g[i]}, {widths[i + 1]}, {g[i + 1]})")
+        intro = ("/* the integer layers from the packed int16 input in (h)[0] */\n#define MODN_FORWARD_INT(net, h, q) do { \\\n    "
+                 + "; \\\n    ".join(ints) + "; \\\n} while (0)\n")
+        return intro + ("/* the forward pass: quantise the input, then the integer layers */\n"
+                        "#define MODN_FORWARD(net, obs, h, q) do { \\\n    " + "; \\\n    ".join(calls) + "; \\\n} while (0)\n")
     else:
         src = "(obs)"
         for i in range(n):
@@ -216,7 +254,9 @@ def source(s: Scenario, nets: dict[int, list], quant: str, margin: float, note: 
         invs = {_f32(L[0].inv_in_scale) for L in nets.values()}
         if len(invs) != 1:  # one input scale for every drone: the obs is shared (int8.quantise_fleet)
             raise ValueError("int8 networks of one build must share the first layer's input scale")
-        out.append(_forward(widths, quant, invs.pop()))
+        inv0 = invs.pop()
+        out.append(_forward(widths, quant, inv0))
+        out.append(encoder_q_macro(s, float(np.float32(next(iter(nets.values()))[0].inv_in_scale))))
     else:
         out.append(_forward(widths, quant, None))
     out.append(encoder_macro(s))

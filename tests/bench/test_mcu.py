@@ -72,6 +72,16 @@ def test_grid8_k26_one_drone_within_5ms_on_the_m4(tmp_path):
     assert m4["passed"] and m4["est_us_cpi2"] <= 5000.0
 
 
+@needs_tools
+@pytest.mark.slow
+def test_grid8_int8_whole_decision_within_20000_m4_instructions(tmp_path):
+    export_untrained(presets.get("grid-8"), tmp_path / "g8", parity_states=100)
+    r = mcu_section(tmp_path / "g8", "int8", drone=0, n_states=10)
+    for t in r["targets"].values():
+        assert t["passed"] and t["max_abs_dq_vs_host_c"] == 0.0
+    assert r["targets"]["cortex-m4"]["instructions_per_decision"] <= 20_000  # issue 28
+
+
 def test_missing_tools_are_named(monkeypatch):
     monkeypatch.setenv("PATH", "/nonexistent")
     with pytest.raises(InputError, match="arm-none-eabi-gcc and qemu-system-arm not found.*apt-get install"):

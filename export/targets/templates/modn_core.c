@@ -344,16 +344,47 @@ int modn_shield(int drone, const struct modn_state *s, int action)
     return s->battery[drone] >= MODN_SHIELD_MIN_BATTERY[i] ? MODN_SHIELD_ACTION[i] : MODN_HOME_ACTION[cell];
 }
 
+#if MODN_INT8
+/* int8: the encoder writes the network's int16 input directly (the same integers as
+ * quantising modn_encode's vector: the tables are quantise_input of its float32 values) */
+static int act_from_state(int drone, const struct modn_state *s)
+{
+    int32_t xs[MODN_OBS_SIZE + 1];
+    uint32_t h[2][MODN_MAX_WORDS];
+    float q[MODN_N_ACTIONS];
+    const struct modn_layer *net = MODN_NETS[drone];
+    int o = 0, i;
+    MODN_ENCODE_Q(s, xs, o);
+    xs[MODN_OBS_SIZE] = 0;
+    for (i = 0; i < MODN_OBS_SIZE; i += 2)
+        h[0][i >> 1] = ((uint32_t)xs[i] & 0xFFFFu) | ((uint32_t)xs[i + 1] << 16);
+    for (i = (MODN_OBS_SIZE + 1) >> 1; i < MODN_MAX_WORDS; ++i)
+        h[0][i] = 0;
+    MODN_FORWARD_INT(net, h, q);
+    for (i = 0; i < MODN_N_ACTIONS; ++i)
+        if (!(q[i] == q[i]))
+            return -1;
+    return argmax10(q);
+}
+#endif
+
 int modn_decide(int drone, const struct modn_state *s)
 {
-    float obs[MODN_OBS_SIZE];
-    int a, rc;
+    int a;
     if (s == 0 || !modn_drone_loaded(drone))
         return -1;
-    rc = modn_encode(s, obs);
-    if (rc != 0)
-        return rc;
-    a = modn_act(drone, obs);
+    if (!state_ok(s))
+        return -2;
+#if MODN_INT8
+    a = act_from_state(drone, s);
+#else
+    {
+        float obs[MODN_OBS_SIZE];
+        if (modn_encode(s, obs) != 0)
+            return -2;
+        a = modn_act(drone, obs);
+    }
+#endif
     if (a < 0)
         return -1;
     return modn_shield(drone, s, a);
