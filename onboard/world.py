@@ -149,10 +149,10 @@ class WorldModel:
         d = np.clip(pos - self._prev_pos, -1, 1)
         last = MOVE_FOR[d[:, 0] + 1, d[:, 1] + 1].copy()
         fell = remaining < self._prev_remaining
-        for k in np.nonzero(last == Action.HOVER)[0]:
-            on = np.all(task_xy == pos[k], axis=-1)
-            if np.any(on & fell):
-                last[k] = int(Action.EXECUTE)
+        if fell.any():  # most steps no task progressed: nothing to look for
+            # a drone that stayed on a task cell whose remaining units fell has executed there
+            on_fallen = ((pos[:, None, :] == task_xy[None, :, :]).all(axis=-1) & fell).any(axis=1)  # (K,)
+            last[(last == Action.HOVER) & on_fallen] = int(Action.EXECUTE)
         last[self.drone] = self._own_last
         return last
 
