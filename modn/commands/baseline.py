@@ -39,11 +39,12 @@ def run(args) -> int:
 
 
 def format_reports(reports) -> str:
-    rows = ["| scenario | policy | missions | success | mean steps | median steps | energy used / drone |",
-            "|---|---|---:|---:|---:|---:|---:|"]
-    for r in reports:
-        rows.append(f"| {r.scenario} | {r.policy} | {r.missions} | {100 * r.success_rate:.1f} % | "
-                    f"{r.mean_steps:.1f} | {r.median_steps:.0f} | {r.mean_energy_used:.1f} |")
+    from mission.tables import markdown_table
+
+    rows = [markdown_table(
+        ["scenario", "policy", "missions", "success", "mean steps", "median steps", "energy used / drone"],
+        [[r.scenario, r.policy, r.missions, f"{100 * r.success_rate:.1f} %", f"{r.mean_steps:.1f}",
+          f"{r.median_steps:.0f}", f"{r.mean_energy_used:.1f}"] for r in reports], align="llrrrrr")]
     if any(r.policy == "bound" for r in reports):
         rows.append("(bound: success is an upper bound, steps and energy are lower bounds no policy beats)")
     return "\n".join(rows)

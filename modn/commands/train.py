@@ -132,17 +132,18 @@ def format_summary(summary: dict) -> str:
 
 
 def format_eval(ev: dict) -> str:
-    rows = [f"greedy evaluation on {ev['missions']} held-out missions ({ev['scenario']}):",
-            "| policy | success | mean steps | median steps | energy used / drone |", "|---|---:|---:|---:|---:|"]
+    from mission.tables import markdown_table
+
     b = ev["baselines"]
     named = [("learned (greedy)", ev), ("random", b["random"]), ("planner", b["planner"])]
     if "rollout" in b:  # runs before this yardstick was added have none
         named.append(("rollout over the planner", b["rollout"]))
     named += [(label, b[key]) for key, label in (("optimal", "optimum (proven)"), ("bound", "lower bound (no policy beats it)"))
               if key in b]
-    for name, r in named:
-        rows.append(f"| {name} | {100 * r['success_rate']:.1f} % | {r['mean_steps']:.2f} | {r['median_steps']:.0f} | "
-                    f"{r['mean_energy_used']:.1f} |")
+    rows = [f"greedy evaluation on {ev['missions']} held-out missions ({ev['scenario']}):",
+            markdown_table(["policy", "success", "mean steps", "median steps", "energy used / drone"],
+                           [[name, f"{100 * r['success_rate']:.1f} %", f"{r['mean_steps']:.2f}", f"{r['median_steps']:.0f}",
+                             f"{r['mean_energy_used']:.1f}"] for name, r in named])]
     top = b.get("optimal", b.get("bound"))
     if top is not None and b["planner"]["mean_steps"] > 0 and top["mean_steps"] > 0:
         what = "the optimum" if "optimal" in b else "the lower bound"
