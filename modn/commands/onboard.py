@@ -56,19 +56,50 @@ def _missions(args, s):
     return missions
 
 
+def _check_links(args) -> bool:
+    """The two ways to link (docs/onboard.md, "Links"), given one way only; True = --autopilot."""
+    own_only = args.autopilot is not None
+    if own_only and args.connect:
+        raise InputError("--connect (the fleet's one radio network) and --autopilot (the own flight controller) "
+                         "are two ways to link: give one")
+    if not own_only and (args.fleet or args.mission):
+        raise InputError("--fleet and --mission go with --autopilot")
+    if own_only and not (args.fleet and args.mission):
+        raise InputError("--autopilot needs --fleet URL (the peers) and --mission FILE (the task list)")
+    return own_only
+
+
+def _open_links(args, s, key, clock, tlog, missions):
+    """(link, fleet): the own flight controller plus the fleet network, or the one radio network
+    (fleet None). Whatever was opened is closed again if the next one cannot be."""
+    from onboard.fleetlink import FleetLink
+    from onboard.link import Link
+    from wire.address import LOOPBACK, companion_port
+
+    if args.autopilot is None:
+        connect = args.connect if args.connect is not None else f"udpin:{LOOPBACK}:{companion_port(args.drone)}"
+        return Link(args.drone, s.n_drones, connect, signing_key=key, clock=clock, tlog=tlog), None
+    link = Link(args.drone, s.n_drones, args.autopilot, signing_key=key, clock=clock, own_only=True,
+                flag="--autopilot", tlog=tlog)
+    try:
+        fleet = FleetLink(args.drone, s, args.fleet, link, missions.task_xy[0], missions.lengths[0], tlog=tlog,
+                          warn=lambda text: print(f"modn onboard: warning: {text}", file=sys.stderr, flush=True))
+    except BaseException:
+        link.close()
+        raise
+    return link, fleet
+
+
 def run(args) -> int:
     import signal
     import time
 
     from onboard.clock import SimClock
-    from onboard.fleetlink import FleetLink
-    from onboard.link import Link
     from onboard.log import DecisionLog, print_json
     from mission.settings import from_args
     from onboard.loop import Agent, AgentConfig
     from onboard.runtime import load_bundle
     from onboard.settings import CompanionRun
-    from wire.address import LOOPBACK, companion_port
     from wire.signing import load_key
     from wire.tlog import TlogWriter
 
@@ -83,30 +114,10 @@ def run(args) -> int:
         runtime = load_bundle(args.bundle, drone=args.drone)
     s = runtime.scenario
     key = load_key(args.signing_key, flag="--signing-key") if args.signing_key else None
-    own_only = args.autopilot is not None
-    if own_only and args.connect:
-        raise InputError("--connect (the fleet's one radio network) and --autopilot (the own flight controller) "
-                         "are two ways to link: give one")
-    if not own_only and (args.fleet or args.mission):
-        raise InputError("--fleet and --mission go with --autopilot")
-    if own_only and not (args.fleet and args.mission):
-        raise InputError("--autopilot needs --fleet URL (the peers) and --mission FILE (the task list)")
+    own_only = _check_links(args)
     missions = _missions(args, s) if own_only else None
     tlog = TlogWriter(args.tlog, offset_s=time.time()) if args.tlog else None
-    clock = SimClock(companion.speed)
-    fleet = None
-    if own_only:
-        link = Link(args.drone, s.n_drones, args.autopilot, signing_key=key, clock=clock, own_only=True,
-                    flag="--autopilot", tlog=tlog)
-        try:
-            fleet = FleetLink(args.drone, s, args.fleet, link, missions.task_xy[0], missions.lengths[0], tlog=tlog,
-                              warn=lambda text: print(f"modn onboard: warning: {text}", file=sys.stderr, flush=True))
-        except BaseException:
-            link.close()
-            raise
-    else:
-        connect = args.connect if args.connect is not None else f"udpin:{LOOPBACK}:{companion_port(args.drone)}"
-        link = Link(args.drone, s.n_drones, connect, signing_key=key, clock=clock, tlog=tlog)
+    link, fleet = _open_links(args, s, key, SimClock(companion.speed), tlog, missions)
     log = DecisionLog(args.log)
     agent = Agent(runtime, args.drone, link, log, cfg, fleet=fleet)
 

@@ -84,107 +84,132 @@ def _numbers(flag: str, values) -> list:
     return [V(flag, v) for v in values]
 
 
-def cases(f, bundle) -> dict[str, dict[str, list]]:
-    """command -> flag -> bad cases. ``f``: the folder of bad files; ``bundle``: a valid bundle."""
-    missing = str(f / "missing" / "thing.json")
-    binary, latin1, broken = str(f / "binary.json"), str(f / "latin1.json"), str(f / "broken.json")
-    a_file, a_folder = str(f / "a_file"), str(f / "a_folder")
-    b = str(bundle)
-    good_mission = str(f / "tiny_mission.json")
-    scenario = {
-        "--scenario": [V("--scenario", "no-such-preset"), V("--scenario", binary), V("--scenario", latin1),
-                       V("--scenario", missing), V("--scenario", broken)],
+class Paths:
+    """The bad files of ``files`` and a valid bundle, by name."""
+
+    def __init__(self, f, bundle) -> None:
+        self.f = f
+        self.missing = str(f / "missing" / "thing.json")
+        self.binary, self.latin1, self.broken = str(f / "binary.json"), str(f / "latin1.json"), str(f / "broken.json")
+        self.a_file, self.a_folder = str(f / "a_file"), str(f / "a_folder")
+        self.b, self.good_mission = str(bundle), str(f / "tiny_mission.json")
+
+
+SEED = _numbers("--seed", ("-1", "4294967296", "1.5", *NUMBER_JUNK))
+SPEED = _numbers("--speed", ("0", "-1", "1001", "1e9", *FLOAT_JUNK))
+
+
+def _scenario_cases(p: Paths) -> dict:
+    return {
+        "--scenario": [V("--scenario", "no-such-preset"), V("--scenario", p.binary), V("--scenario", p.latin1),
+                       V("--scenario", p.missing), V("--scenario", p.broken)],
         "--authors-code": [V("--authors-code=yes")],
         "--set": [V("--set", "battery=-1"), V("--set", "no_such_field=1"), V("--set", "grid_size=nan"),
                   V("--set", "n_drones"), V("--set", "battery=1e999")],
+        "--calibration": [V("--calibration", v) for v in (p.missing, p.binary, p.latin1, p.broken, p.a_folder,
+                                                          p.good_mission)],
     }
-    seed = _numbers("--seed", ("-1", "4294967296", "1.5", *NUMBER_JUNK))
-    speed = _numbers("--speed", ("0", "-1", "1001", "1e9", *FLOAT_JUNK))
+
+
+def _fly_cases(p: Paths) -> dict:
     return {
-        "fly": {
-            "--bundle": [V("--bundle", missing, base=False), V("--bundle", a_file, base=False),
-                         V("--bundle", a_folder, base=False)],
-            "--scenario": [V("--scenario", "no-such-preset"), V("--scenario", binary), V("--scenario", "paper-fixed")],
-            "--mission": [V("--mission", missing), V("--mission", binary), V("--mission", latin1),
-                          V("--mission", broken), V("--mission", a_folder)],
-            "--seed": seed,
-            "--speed": speed,
-            "--faults": [V("--faults", "drop=250"), V("--faults", "bogus"), V("--faults", "9:drop=5")],
-            "--max-steps": _numbers("--max-steps", ("0", "-1", "1e3", "10000000000", *NUMBER_JUNK)),
-            "--margin": _numbers("--margin", ("-1", "1e10", *FLOAT_JUNK)),
-            "--timeout": _numbers("--timeout", ("0", "-2", "1", "1e12", *FLOAT_JUNK)),
-            "--link": [V("--link", "pigeon"), V("--link", "")],
-            "--sign": [V("--sign=yes")],
-            "--signing-key": [V("--signing-key", missing), V("--signing-key", str(f / "short.key")),
-                              V("--signing-key", str(f / "open.key")), V("--signing-key", a_folder)],
-            "--logs": [V("--logs", a_file), V("--logs", a_file + "/sub")],
-            "--gcs": [V("--gcs", "tcp:127.0.0.1:5760"), V("--gcs", "udpout:127.0.0.1:99999"), V("--gcs", "nonsense")],
-            "--json": [V("--json=yes")],
-        },
-        "onboard": {
-            "--bundle": [V("--bundle", missing, "--drone", "0", base=False),
-                         V("--bundle", binary, "--drone", "0", base=False)],
-            "--drone": [V("--bundle", b, "--drone", v, base=False) for v in ("-1", "2", "250", "1.5", *NUMBER_JUNK)],
-            "--autopilot": [V("--bundle", b, "--drone", "0", "--autopilot", v, "--fleet", "udpout:127.0.0.1:9",
-                              "--mission", good_mission, base=False)
-                            for v in ("bogus", "/dev/null:12345", str(f / "no-such-tty") + ":57600", "udpin:300.1.1.1:0")]
-                           + [V("--autopilot", "udpin:127.0.0.1:0")],  # with --connect: two ways to link
-            "--fleet": [V("--fleet", "udpout:127.0.0.1:9"),  # without --autopilot
-                        V("--bundle", b, "--drone", "0", "--autopilot", "udpin:127.0.0.1:0", "--fleet", "bogus",
-                          "--mission", good_mission, base=False),
-                        V("--bundle", b, "--drone", "0", "--autopilot", "udpin:127.0.0.1:0", "--fleet",
-                          "udpout:127.0.0.1:99999", "--mission", good_mission, base=False)],
-            "--mission": [V("--mission", broken)]
-                         + [V("--bundle", b, "--drone", "0", "--autopilot", "udpin:127.0.0.1:0", "--fleet",
-                              "udpout:127.0.0.1:9", "--mission", m, base=False) for m in (missing, binary, latin1, broken)],
-            "--connect": [V("--bundle", b, "--drone", "0", "--connect", v, base=False)
-                          for v in ("tcp:127.0.0.1:5760", "udpin:127.0.0.1:99999", "nonsense", "")],
-            "--tlog": [V("--tlog", a_folder), V("--tlog", a_file + "/sub.tlog")],
-            "--signing-key": [V("--signing-key", missing), V("--signing-key", str(f / "short.key")),
-                              V("--signing-key", a_folder)],
-            "--log": [V("--log", a_folder), V("--log", a_file + "/sub.jsonl")],
-            "--speed": speed,
-            "--start-at": _numbers("--start-at", ("-5", "1e10", *FLOAT_JUNK)),
-            "--max-steps": _numbers("--max-steps", ("0", "-1", "1e3", *NUMBER_JUNK)),
-            "--margin": _numbers("--margin", ("-1", *FLOAT_JUNK)),
-            "--timeout": _numbers("--timeout", ("0", "-1", *FLOAT_JUNK)),
-            "--reserve": [V("--reserve", "pessimistic"), V("--reserve", "")],
-        },
-        "sitl": {
-            **scenario,
-            "--mission": [V("--mission", m) for m in (missing, binary, latin1, broken, a_folder)],
-            "--seed": seed,
-            "--speed": speed,
-            "--duration": _numbers("--duration", ("0", "-1", "1e10", *FLOAT_JUNK)),
-            "--until-done": [V("--until-done=yes")],
-            "--out": [V("--out", v) for v in ("tcp:127.0.0.1:1", "127.0.0.1:0", "udpout:127.0.0.1:70000", "x:y:z", "")],
-            "--bind": [V("--bind", v) for v in ("udpout:127.0.0.1:1", "127.0.0.1:70000", "bad host:1", "")],
-            "--serial": [V("--serial=yes"), V("--serial", "--tcp")],
-            "--tcp": [V("--tcp=yes"), V("--tcp", "--udp-each")],
-            "--udp-each": [V("--udp-each=yes"), V("--udp-each", "--serial")],
-            "--fleet-net": [V("--fleet-net", v) for v in ("tcp:127.0.0.1:1", "127.0.0.1:70000", "nonsense:")],
-            "--tlog": [V("--tlog", a_folder), V("--tlog", a_file + "/sub.tlog")],
-            "--signing-key": [V("--signing-key", missing), V("--signing-key", str(f / "short.key"))],
-            "--faults": [V("--faults", "drop=250"), V("--faults", "bogus"), V("--faults", "9:drop=5")],
-            "--report": [V("--report", a_folder), V("--report", a_file + "/r.json")],
-            "--rate": [V("--rate", v) for v in ("GLOBAL_POSITION_INT=-1", "GLOBAL_POSITION_INT=nan", "NOPE=1",
-                                                "GLOBAL_POSITION_INT", "GLOBAL_POSITION_INT=1e9")],
-            "--link-timeout": _numbers("--link-timeout", ("0", "-1", "1e9", *FLOAT_JUNK)),
-            "--battery-margin-wh": _numbers("--battery-margin-wh", ("-1", "1e9", *FLOAT_JUNK)),
-        },
-        "bench": {
-            "--bundle": [V("--bundle", missing), V("--bundle", a_file), V("--bundle", a_folder)],
-            **scenario,
-            "--drone": _numbers("--drone", ("-1", "2", "250", "1.5", *NUMBER_JUNK)),
-            "--repeats": _numbers("--repeats", ("9", "0", "-1", "100000000", *NUMBER_JUNK)),
-            "--cold-runs": _numbers("--cold-runs", ("0", "-1", "1001", *NUMBER_JUNK)),
-            "--profile": [V("--profile", v) for v in ("no-such-board", "x=1,2", "x=a,b,c", "x=-1,1,1", "x=nan,1,1", "=")],
-            "--mcu-states": _numbers("--mcu-states", ("0", "-1", "100001", *NUMBER_JUNK)),
-            "--no-embedded": [V("--no-embedded=yes")],
-            "--json": [V("--json=yes")],
-            "--out": [V("--out", a_file), V("--out", a_file + "/sub")],
-        },
+        "--bundle": [V("--bundle", p.missing, base=False), V("--bundle", p.a_file, base=False),
+                     V("--bundle", p.a_folder, base=False)],
+        "--scenario": [V("--scenario", "no-such-preset"), V("--scenario", p.binary), V("--scenario", "paper-fixed")],
+        "--mission": [V("--mission", p.missing), V("--mission", p.binary), V("--mission", p.latin1),
+                      V("--mission", p.broken), V("--mission", p.a_folder)],
+        "--seed": SEED,
+        "--speed": SPEED,
+        "--faults": [V("--faults", "drop=250"), V("--faults", "bogus"), V("--faults", "9:drop=5")],
+        "--max-steps": _numbers("--max-steps", ("0", "-1", "1e3", "10000000000", *NUMBER_JUNK)),
+        "--margin": _numbers("--margin", ("-1", "1e10", *FLOAT_JUNK)),
+        "--timeout": _numbers("--timeout", ("0", "-2", "1", "1e12", *FLOAT_JUNK)),
+        "--link": [V("--link", "pigeon"), V("--link", "")],
+        "--sign": [V("--sign=yes")],
+        "--signing-key": [V("--signing-key", p.missing), V("--signing-key", str(p.f / "short.key")),
+                          V("--signing-key", str(p.f / "open.key")), V("--signing-key", p.a_folder)],
+        "--logs": [V("--logs", p.a_file), V("--logs", p.a_file + "/sub")],
+        "--gcs": [V("--gcs", "tcp:127.0.0.1:5760"), V("--gcs", "udpout:127.0.0.1:99999"), V("--gcs", "nonsense")],
+        "--json": [V("--json=yes")],
     }
+
+
+def _onboard_cases(p: Paths) -> dict:
+    return {
+        "--bundle": [V("--bundle", p.missing, "--drone", "0", base=False),
+                     V("--bundle", p.binary, "--drone", "0", base=False)],
+        "--drone": [V("--bundle", p.b, "--drone", v, base=False) for v in ("-1", "2", "250", "1.5", *NUMBER_JUNK)],
+        "--autopilot": [V("--bundle", p.b, "--drone", "0", "--autopilot", v, "--fleet", "udpout:127.0.0.1:9",
+                          "--mission", p.good_mission, base=False)
+                        for v in ("bogus", "/dev/null:12345", str(p.f / "no-such-tty") + ":57600", "udpin:300.1.1.1:0")]
+                       + [V("--autopilot", "udpin:127.0.0.1:0")],  # with --connect: two ways to link
+        "--fleet": [V("--fleet", "udpout:127.0.0.1:9"),  # without --autopilot
+                    V("--bundle", p.b, "--drone", "0", "--autopilot", "udpin:127.0.0.1:0", "--fleet", "bogus",
+                      "--mission", p.good_mission, base=False),
+                    V("--bundle", p.b, "--drone", "0", "--autopilot", "udpin:127.0.0.1:0", "--fleet",
+                      "udpout:127.0.0.1:99999", "--mission", p.good_mission, base=False)],
+        "--mission": [V("--mission", p.broken)]
+                     + [V("--bundle", p.b, "--drone", "0", "--autopilot", "udpin:127.0.0.1:0", "--fleet",
+                          "udpout:127.0.0.1:9", "--mission", m, base=False) for m in (p.missing, p.binary, p.latin1, p.broken)],
+        "--connect": [V("--bundle", p.b, "--drone", "0", "--connect", v, base=False)
+                      for v in ("tcp:127.0.0.1:5760", "udpin:127.0.0.1:99999", "nonsense", "")],
+        "--tlog": [V("--tlog", p.a_folder), V("--tlog", p.a_file + "/sub.tlog")],
+        "--signing-key": [V("--signing-key", p.missing), V("--signing-key", str(p.f / "short.key")),
+                          V("--signing-key", p.a_folder)],
+        "--log": [V("--log", p.a_folder), V("--log", p.a_file + "/sub.jsonl")],
+        "--speed": SPEED,
+        "--start-at": _numbers("--start-at", ("-5", "1e10", *FLOAT_JUNK)),
+        "--max-steps": _numbers("--max-steps", ("0", "-1", "1e3", *NUMBER_JUNK)),
+        "--margin": _numbers("--margin", ("-1", *FLOAT_JUNK)),
+        "--timeout": _numbers("--timeout", ("0", "-1", *FLOAT_JUNK)),
+        "--reserve": [V("--reserve", "pessimistic"), V("--reserve", "")],
+    }
+
+
+def _sitl_cases(p: Paths) -> dict:
+    return {
+        **_scenario_cases(p),
+        "--mission": [V("--mission", m) for m in (p.missing, p.binary, p.latin1, p.broken, p.a_folder)],
+        "--seed": SEED,
+        "--speed": SPEED,
+        "--duration": _numbers("--duration", ("0", "-1", "1e10", *FLOAT_JUNK)),
+        "--until-done": [V("--until-done=yes")],
+        "--out": [V("--out", v) for v in ("tcp:127.0.0.1:1", "127.0.0.1:0", "udpout:127.0.0.1:70000", "x:y:z", "")],
+        "--bind": [V("--bind", v) for v in ("udpout:127.0.0.1:1", "127.0.0.1:70000", "bad host:1", "")],
+        "--serial": [V("--serial=yes"), V("--serial", "--tcp")],
+        "--tcp": [V("--tcp=yes"), V("--tcp", "--udp-each")],
+        "--udp-each": [V("--udp-each=yes"), V("--udp-each", "--serial")],
+        "--fleet-net": [V("--fleet-net", v) for v in ("tcp:127.0.0.1:1", "127.0.0.1:70000", "nonsense:")],
+        "--tlog": [V("--tlog", p.a_folder), V("--tlog", p.a_file + "/sub.tlog")],
+        "--signing-key": [V("--signing-key", p.missing), V("--signing-key", str(p.f / "short.key"))],
+        "--faults": [V("--faults", "drop=250"), V("--faults", "bogus"), V("--faults", "9:drop=5")],
+        "--report": [V("--report", p.a_folder), V("--report", p.a_file + "/r.json")],
+        "--rate": [V("--rate", v) for v in ("GLOBAL_POSITION_INT=-1", "GLOBAL_POSITION_INT=nan", "NOPE=1",
+                                            "GLOBAL_POSITION_INT", "GLOBAL_POSITION_INT=1e9")],
+        "--link-timeout": _numbers("--link-timeout", ("0", "-1", "1e9", *FLOAT_JUNK)),
+        "--battery-margin-wh": _numbers("--battery-margin-wh", ("-1", "1e9", *FLOAT_JUNK)),
+    }
+
+
+def _bench_cases(p: Paths) -> dict:
+    return {
+        "--bundle": [V("--bundle", p.missing), V("--bundle", p.a_file), V("--bundle", p.a_folder)],
+        **_scenario_cases(p),
+        "--drone": _numbers("--drone", ("-1", "2", "250", "1.5", *NUMBER_JUNK)),
+        "--repeats": _numbers("--repeats", ("9", "0", "-1", "100000000", *NUMBER_JUNK)),
+        "--cold-runs": _numbers("--cold-runs", ("0", "-1", "1001", *NUMBER_JUNK)),
+        "--profile": [V("--profile", v) for v in ("no-such-board", "x=1,2", "x=a,p.b,c", "x=-1,1,1", "x=nan,1,1", "=")],
+        "--mcu-states": _numbers("--mcu-states", ("0", "-1", "100001", *NUMBER_JUNK)),
+        "--no-embedded": [V("--no-embedded=yes")],
+        "--json": [V("--json=yes")],
+        "--out": [V("--out", p.a_file), V("--out", p.a_file + "/sub")],
+    }
+
+
+def cases(f, bundle) -> dict[str, dict[str, list]]:
+    """command -> flag -> bad cases. ``f``: the folder of bad files; ``bundle``: a valid bundle."""
+    p = Paths(f, bundle)
+    return {"fly": _fly_cases(p), "onboard": _onboard_cases(p), "sitl": _sitl_cases(p), "bench": _bench_cases(p)}
 
 
 def base_args(command: str, bundle) -> list[str]:
@@ -210,7 +235,7 @@ def test_every_flag_has_bad_values(command, files, tmp_path):
 
 
 #: flags whose refusal names the file or the value given rather than the flag itself
-NAMES_THE_VALUE = {"--scenario", "--set", "--bundle", "--mission", "--signing-key"}
+NAMES_THE_VALUE = {"--scenario", "--set", "--bundle", "--mission", "--signing-key", "--calibration"}
 
 
 def _refusal(command: str, argv: list[str], capsys) -> tuple[str, float]:
