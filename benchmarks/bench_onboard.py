@@ -161,13 +161,11 @@ def _cpu(samples) -> dict:
     return {"cpu_p50": float(np.median(c)), "cpu_p99": float(np.percentile(c, 99))}
 
 
-def bench_autopilot(bundle: Path, decisions: int, rng: np.random.Generator, key: bytes | None = None) -> dict:
-    """The same decisions with an own-vehicle link and the fleet network; ``key``: every frame
-    signed (the vehicle's, the peers', ours) and checked, as with ``--signing-key``
-    (docs/security.md), the peer checks of onboard/peer_check.py running either way."""
+def _autopilot_scene(bundle: Path, key: bytes | None):
+    """Drone 0's companion on an own-vehicle link and the fleet network, the vehicle and the peers
+    that talk to it (all signed with ``key`` if given), and the sink its publications go to."""
     from mission import sample_missions
     from onboard.fleetlink import FleetLink
-    from wire.fleetnet import encode_done
 
     rt = load_bundle(bundle, drone=0)
     s = rt.scenario
@@ -187,40 +185,24 @@ def bench_autopilot(bundle: Path, decisions: int, rng: np.random.Generator, key:
         for k, mav in enumerate(vehicle.mavs + peers):
             sign_outgoing(mav, key, link_id=k % 256)
     agent = Agent(rt, 0, link, None, AgentConfig(max_steps=10**9, start_at=0.0, setpoints_per_step=1), fleet=fleet)
+    return s, link, fleet, vehicle, peers, agent, sink
+
+
+def bench_autopilot(bundle: Path, decisions: int, rng: np.random.Generator, key: bytes | None = None) -> dict:
+    """The same decisions with an own-vehicle link and the fleet network; ``key``: every frame
+    signed (the vehicle's, the peers', ours) and checked, as with ``--signing-key``
+    (docs/security.md), the peer checks of onboard/peer_check.py running either way."""
+    s, link, fleet, vehicle, peers, agent, sink = _autopilot_scene(bundle, key)
     dt = s.step_seconds
-
-    def own(t_s, cell, hj):
-        ms = int(t_s * 1000)
-        north, east = cell_to_ned(s, cell[0], cell[1])
-        msgs = [M.MAVLink_heartbeat_message(2, 3, 0x81 | 0x08, 4, 4, 3), M.MAVLink_system_time_message(0, ms),
-                M.MAVLink_local_position_ned_message(ms, float(north), float(east), -s.altitude_m, 0, 0, 0),
-                M.MAVLink_battery_status_message(0, 0, 0, 0, [65535] * 10, 0, 0, hj, 90)]
-        return b"".join(vehicle.pack(0, m) for m in msgs)
-
-    def fleet_step(t_s, cells, hj, totals):
-        """One step of the fleet network as it arrives: per peer 4 relayed positions, 1 battery, its totals."""
-        ms, out = int(t_s * 1000), []
-        for k in range(1, s.n_drones):
-            mav = peers[k]
-            north, east = cell_to_ned(s, cells[k, 0], cells[k, 1])
-            msgs = [M.MAVLink_local_position_ned_message(ms - 250 * i, float(north), float(east), -s.altitude_m, 0, 0, 0)
-                    for i in range(3, -1, -1)]
-            msgs.append(M.MAVLink_battery_status_message(0, 0, 0, 0, [65535] * 10, -1, -1, hj, 90))
-            if totals:
-                msgs += encode_done(ms, [0] * s.n_tasks)
-            for m in msgs:
-                out.append(m.pack(mav))
-                mav.seq = (mav.seq + 1) % 256
-        return out
 
     radio_fleet = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     radio_fleet.bind(("127.0.0.1", 0))
     fleet_addr = fleet.sock.getsockname()
     # warm up: every peer heard, the own vehicle heard, then straight into the mission
     base = np.tile(s.base_xy, (s.n_drones, 1))
-    for f in fleet_step(1.0, base, 0, True):
+    for f in _fleet_frames(s, peers, 1.0, base, 0, True):
         radio_fleet.sendto(f, fleet_addr)
-    vehicle.sock.sendto(own(1.0, base[0], 0), link.address)
+    vehicle.sock.sendto(_own_frames(s, vehicle, 1.0, base[0], 0), link.address)
     time.sleep(0.02)
     link.poll(0.1)
     fleet.poll(0.1)
@@ -234,7 +216,7 @@ def bench_autopilot(bundle: Path, decisions: int, rng: np.random.Generator, key:
     for i in range(decisions):
         t = (i + 1) * dt + 0.01
         hj = i // 20  # a battery drains (slowly here, so thousands of decisions fit in it); it never refills
-        frames = fleet_step(t, cells_all[i], hj, totals=(i % 4 == 0))
+        frames = _fleet_frames(s, peers, t, cells_all[i], hj, totals=(i % 4 == 0))
         frames_fleet = len(frames)
         for f in frames:
             radio_fleet.sendto(f, fleet_addr)
@@ -244,7 +226,7 @@ def bench_autopilot(bundle: Path, decisions: int, rng: np.random.Generator, key:
         a = time.perf_counter()
         fleet.poll(0.0)                                    # the peers, as they arrive during the step
         fleet_parse.append(time.perf_counter() - a)
-        data = own(t, cells_all[i, 0], hj)
+        data = _own_frames(s, vehicle, t, cells_all[i, 0], hj)
         vehicle.sock.sendto(data, link.address)
         while not select_ready(link.sock):
             pass
@@ -270,12 +252,42 @@ def bench_autopilot(bundle: Path, decisions: int, rng: np.random.Generator, key:
     return {"scenario": s.name, "drones": s.n_drones, "frames": data.count(b"\xfd"), "fleet_frames": frames_fleet,
             "p50": float(np.median(tot)), "p90": float(np.percentile(tot, 90)), "p99": float(np.percentile(tot, 99)),
             "max": float(tot.max()), "fleet_p50": float(np.median(fp)), "decisions": decisions,
-            "refused": {k: int(v) for k, v in fleet.stats.items() if k in ("unsigned", "bad_signature", "replayed",
-                                                                          "implausible_move", "implausible_total",
-                                                                          "seq_jump", "strikes", "two_sources", "duplicate",
-                                                                          "battery_rose", "implausible_drain",
-                                                                          "stale_values", "quarantines")},
-            **_cpu(cpu)}
+            "refused": {k: int(v) for k, v in fleet.stats.items() if k in REFUSAL_COUNTERS}, **_cpu(cpu)}
+
+
+#: the fleet link's counters of refused frames and claims the benchmark reports
+REFUSAL_COUNTERS = ("unsigned", "bad_signature", "replayed", "implausible_move", "implausible_total", "seq_jump",
+                    "strikes", "two_sources", "duplicate", "battery_rose", "implausible_drain", "stale_values",
+                    "quarantines")
+
+
+def _own_frames(s, vehicle, t_s, cell, hj) -> bytes:
+    """One datagram of the own vehicle's telemetry at ``t_s``: heartbeat, time, position, battery."""
+    ms = int(t_s * 1000)
+    north, east = cell_to_ned(s, cell[0], cell[1])
+    msgs = [M.MAVLink_heartbeat_message(2, 3, 0x81 | 0x08, 4, 4, 3), M.MAVLink_system_time_message(0, ms),
+            M.MAVLink_local_position_ned_message(ms, float(north), float(east), -s.altitude_m, 0, 0, 0),
+            M.MAVLink_battery_status_message(0, 0, 0, 0, [65535] * 10, 0, 0, hj, 90)]
+    return b"".join(vehicle.pack(0, m) for m in msgs)
+
+
+def _fleet_frames(s, peers, t_s, cells, hj, totals) -> list[bytes]:
+    """One step of the fleet network as it arrives: per peer 4 relayed positions, 1 battery, its totals."""
+    from wire.fleetnet import encode_done
+
+    ms, out = int(t_s * 1000), []
+    for k in range(1, s.n_drones):
+        mav = peers[k]
+        north, east = cell_to_ned(s, cells[k, 0], cells[k, 1])
+        msgs = [M.MAVLink_local_position_ned_message(ms - 250 * i, float(north), float(east), -s.altitude_m, 0, 0, 0)
+                for i in range(3, -1, -1)]
+        msgs.append(M.MAVLink_battery_status_message(0, 0, 0, 0, [65535] * 10, -1, -1, hj, 90))
+        if totals:
+            msgs += encode_done(ms, [0] * s.n_tasks)
+        for m in msgs:
+            out.append(m.pack(mav))
+            mav.seq = (mav.seq + 1) % 256
+    return out
 
 
 def select_ready(sock) -> bool:
