@@ -257,12 +257,14 @@ def from_args(cls, args: argparse.Namespace, **extra: Any):
     return cls(**{**values, **extra})
 
 
-def flags_table(cls, only: tuple[str, ...] | None = None, skip: tuple[str, ...] = ()) -> str:
-    """A Markdown table of the flags of ``cls`` (docs/onboard.md and docs/sitl.md show it)."""
+def flags_table(*classes) -> str:
+    """A Markdown table of the flags of ``classes`` (docs/onboard.md and docs/sitl.md show it;
+    tests/modn/test_flight_flags.py checks the docs hold it as generated)."""
     rows = ["| flag | default | unit | valid | what |", "|---|---|---|---|---|"]
-    for d in declared(cls):
-        if not d.spec.cli or d.name in skip or (only is not None and d.name not in only):
-            continue
-        default = d.spec.none_means or "unset" if d.default is None else d.default
-        rows.append(f"| `{d.flag}` | {default} | {d.spec.unit} | {d.spec.range_text(d.kind)} | {d.spec.doc} |")
+    for cls in classes:
+        for d in declared(cls):
+            if not d.spec.cli:
+                continue
+            default = "required" if d.spec.required else (d.spec.none_means or "unset") if d.default is None else d.default
+            rows.append(f"| `{d.flag}` | {default} | {d.spec.unit} | {d.spec.range_text(d.kind)} | {d.spec.doc} |")
     return "\n".join(rows)

@@ -291,3 +291,19 @@ def test_the_issues_offenders_are_refused_by_name(files, bundle, tripwires, caps
     for command, argv, flag in offenders:
         line, _ = _refusal(command, argv, capsys)
         assert f"error: {flag}: " in line, line
+
+
+def test_the_docs_flags_tables_are_the_declarations():
+    """docs/onboard.md and docs/sitl.md hold the tables `flags_table` prints (regenerate them with it)."""
+    from pathlib import Path
+
+    from ground.fly_settings import FlySettings
+    from mission.settings import flags_table
+    from onboard.settings import AgentConfig, CompanionRun
+    from sitl_bridge.settings import SitlRun, VehicleConfig
+
+    docs = Path(__file__).resolve().parents[2] / "docs"
+    onboard, sitl = (docs / "onboard.md").read_text(), (docs / "sitl.md").read_text()
+    assert flags_table(CompanionRun, AgentConfig) in onboard, "docs/onboard.md: regenerate the modn onboard table"
+    assert flags_table(FlySettings) in onboard, "docs/onboard.md: regenerate the modn fly table"
+    assert flags_table(SitlRun, VehicleConfig) in sitl, "docs/sitl.md: regenerate the modn sitl table"
