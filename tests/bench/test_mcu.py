@@ -42,6 +42,7 @@ def test_paper_fixed_on_both_boards_agrees_and_fits(paper):
 
 
 @needs_tools
+@pytest.mark.slow
 def test_int8_one_drone_uses_the_dsp_and_meets_its_budget_on_the_m4(paper):
     r = mcu_section(paper, "int8", drone=0, n_states=40)
     for name, t in r["targets"].items():
