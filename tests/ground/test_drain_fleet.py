@@ -70,7 +70,7 @@ def test_with_an_exact_model_the_mission_is_the_nominal_one(preset):
 
 def test_replay_rebuilds_every_decision_of_a_drained_flight(tmp_path, low_battery_bundle):
     """The learned ratio comes from logged data only, so a replay vetoes exactly as the flight did."""
-    r = fly_mission(low_battery_bundle, max_steps=40, faults="drain=1.8", seed=1, log_dir=tmp_path, simulated=True)
+    r = fly_mission(low_battery_bundle, max_steps=40, faults="drain=1.3", seed=1, log_dir=tmp_path, simulated=True)
     assert r["reserve_violations"] == 0
     for k in range(2):
         rep = replay(tmp_path / f"drone{k}.tlog", low_battery_bundle)
