@@ -24,6 +24,10 @@ from onboard.reserve import ReserveEstimator, ratio_bound_exact
 from support.simflight import SimFlight
 
 
+#: K = 26 flies in 15-80 s on the manual clock: the slow tier
+GRID8 = pytest.param("grid-8-tight", marks=pytest.mark.slow)
+
+
 def _fly(preset: str, drain: float, reserve: str = "adaptive", seed: int = 0) -> dict:
     s = presets.get(preset)
     cfg = AgentConfig(start_at=mission_epoch(s))
@@ -38,7 +42,7 @@ def _fly(preset: str, drain: float, reserve: str = "adaptive", seed: int = 0) ->
             "reasons": [sm["reason"] for sm in summaries], "summaries": summaries}
 
 
-@pytest.mark.parametrize("preset", ["paper-fixed-tight", "grid-8-tight"])
+@pytest.mark.parametrize("preset", ["paper-fixed-tight", GRID8])
 @pytest.mark.parametrize("drain", [1.3, 1.6, 2.0])
 def test_a_drained_fleet_comes_home_and_says_what_it_left(preset, drain):
     r = _fly(preset, drain)
@@ -59,7 +63,7 @@ def test_the_nominal_shield_lets_a_drained_pack_fall():
     assert r["below_zero"] > 0 and r["violations"] > 0, r
 
 
-@pytest.mark.parametrize("preset", ["paper-fixed-tight", "grid-8-tight"])
+@pytest.mark.parametrize("preset", ["paper-fixed-tight", GRID8])
 def test_with_an_exact_model_the_mission_is_the_nominal_one(preset):
     a, n = _fly(preset, 1.0), _fly(preset, 1.0, reserve="nominal")
     assert a["tasks_done"] == n["tasks_done"] == presets.get(preset).n_tasks
