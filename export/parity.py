@@ -103,7 +103,7 @@ def run_parity(qnet, bundle: Path, manifest: dict[str, Any], n_states: int = DEF
     }
     return {
         "source": "torch StackedQNet float32 (trainer.qnet)",
-        "states": int(len(states)),
+        "states": len(states),
         "state_sampler": "mission.MissionEnv, 250 missions, each drone random or planner per step (p = 0.5)",
         "seed": seed,
         "tolerance": {"max_abs_dq": MAX_ABS_DQ, "argmax_where_top2_gap_exceeds": ARGMAX_GAP},

@@ -105,7 +105,7 @@ def distill(s: Scenario, teacher: StackedQNet, cfg: DistillSettings = DistillSet
         loss = _fit(student, obs, _q(teacher, obs), cfg, gen)
         fresh = visited_states(s, cfg.states_per_round, rng, student, 0.7)  # where the student flies
         agree = float((_q(student, fresh).argmax(-1) == _q(teacher, fresh).argmax(-1)).mean())
-        history.append({"round": r, "states": int(len(obs)), "loss": loss, "greedy_agreement_on_new_states": agree})
+        history.append({"round": r, "states": len(obs), "loss": loss, "greedy_agreement_on_new_states": agree})
         if log:
             log(f"distill round {r}: {len(obs)} states, loss {loss:.3g}, agreement on new student states {agree:.2%}")
         data.append(fresh)

@@ -129,7 +129,7 @@ def encoder_q_macro(s: Scenario, inv0: float) -> str:
     from .int8 import quantise_input
 
     n, L = s.grid_size, s.max_task_length
-    q = lambda v: quantise_input(np.asarray(v, np.float32), inv0).astype(np.int64)  # noqa: E731
+    q = lambda v: quantise_input(np.asarray(v, np.float32), inv0).astype(np.int64)
     tables = [f"#define MODN_INV0 {_f32(inv0)}", f"#define MODN_ONE_Q {int(q([1.0])[0])}",
               _array("int32_t", "MODN_SPAN_Q", q((np.arange(n) * (1.0 / (n - 1))).astype(np.float32)), str, 12),
               _array("int32_t", "MODN_REMAINING_Q", q((np.arange(L + 1) * (1.0 / L)).astype(np.float32)), str, 12)]

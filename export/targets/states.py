@@ -20,7 +20,6 @@ from mission.encoder import encode
 from onboard.shield import default_margin, shield_actions
 
 
-
 @dataclass
 class WorldStates:
     task_xy: np.ndarray      # (n, Kt, 2) int64

@@ -66,10 +66,10 @@ def gate(teacher: dict, student: dict) -> dict:
 def run(args) -> int:
     from export.bundle_writer import export_bundle
     from export.torch_network import torch_network
+    from mission import Scenario
     from onboard.bundle import BundleError, read_manifest
     from trainer.distill import DistillSettings, distill
     from trainer.evaluate import baseline_reports, evaluate_greedy
-    from mission import Scenario
 
     hidden = _hidden(args.hidden)
     _check(args)

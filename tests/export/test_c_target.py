@@ -123,12 +123,12 @@ def test_no_double_in_the_generated_c(c_float):
 
     out, _ = c_float
     for name in ("modn_policy.c", "modn_policy.h"):
-        code = re.sub(r"/\*.*?\*/", "", (out / name).read_text(), flags=re.S)  # comments may say the word
+        code = re.sub(r"/\*.*?\*/", "", (out / name).read_text(), flags=re.DOTALL)  # comments may say the word
         assert not re.search(r"\bdouble\b", code), name
 
 
 def test_an_encoder_segment_the_c_target_does_not_know_is_refused(bundle, tmp_path, monkeypatch):
-    import export.targets.c_gen as c_gen
+    from export.targets import c_gen
 
     monkeypatch.delitem(c_gen.C_SEGMENTS, "remaining")
     with pytest.raises(InputError, match="no encoder for segment 'remaining'"):
