@@ -11,12 +11,15 @@ from mission import presets
 
 @pytest.fixture(scope="session")
 def trained_bundle(tmp_path_factory):
-    """paper-fixed trained with `modn train`, exported with `modn export`. The budget is in
-    collected transitions, not seconds, so a busy machine trains the same policy (slower), not
-    a worse one; ~60k transitions reach 100 % greedy success here (the time budget only caps it)."""
+    """paper-fixed trained with `modn train` (its default method, DAgger against the optimum),
+    exported with `modn export`. The budget and the validation schedule are in collected
+    transitions, not seconds, so a busy machine trains the same policy (slower), not a worse
+    one; it stops at the first validation that flies the optimum's 8 steps (4 000 transitions
+    here, about 5 s; the 60 000 and the time budget only cap it)."""
     root = tmp_path_factory.mktemp("trained")
     run = subprocess.run([sys.executable, "-m", "modn", "train", "--scenario", "paper-fixed", "--out", str(root / "run"),
-                          "--steps", "60000", "--time-budget", "900", "--no-progress", "--json"],
+                          "--steps", "60000", "--time-budget", "900", "--eval-every-steps", "4000",
+                          "--stop-success", "1.0", "--stop-steps", "8.0", "--no-progress", "--json"],
                          capture_output=True, text=True, timeout=1000)
     assert run.returncode == 0, run.stderr[-2000:]
     exp = subprocess.run([sys.executable, "-m", "modn", "export", str(root / "run"), "--out", str(root / "bundle")],
