@@ -113,16 +113,25 @@ def _bounded(plan, until_s: float):
     return bounded
 
 
+@pytest.fixture(scope="module")
+def grid8_clean(tmp_path_factory):
+    """The unattacked grid-8 flight's decisions, flown once (unsigned): signing changes no
+    decision either, so the signed attacked flight is held to the same ones."""
+    _, truth, records, _, _ = fly(presets.get("grid-8"), key=None, log_dir=tmp_path_factory.mktemp("grid8-clean"),
+                                  max_steps=60)
+    assert truth["all_tasks_done"] and truth["all_home"], truth
+    return decisions(records)
+
+
 @pytest.mark.slow
+@pytest.mark.xdist_group("grid8-attacks")  # one worker: the clean flight is flown once for both
 @pytest.mark.parametrize("signed", [False, True], ids=["unsigned", "signed"])
-def test_grid8_forged_totals_change_no_decision(tmp_path, signed):
+def test_grid8_forged_totals_change_no_decision(tmp_path, grid8_clean, signed):
     s = presets.get("grid-8")
     key = KEY if signed else None
-    _, truth, records, _, _ = fly(s, key=key, log_dir=tmp_path / "clean", max_steps=60)
-    base = decisions(records)
     _, truth, records, flight, _ = fly(s, key=key, log_dir=tmp_path / "attacked", max_steps=60,
                                        attack=lambda f: Attacker(f, forged_totals()))
-    _check(truth, records, base)
+    _check(truth, records, grid8_clean)
 
 
 @pytest.mark.parametrize("signed", [False, True], ids=["unsigned", "signed"])
