@@ -26,6 +26,23 @@ from .qnet import StackedQNet
 from .replay import Replay
 
 
+def decay_lr(optimizer, h: Hyper, transitions: int) -> None:
+    """The learning rate halves every ``h.lr_half_life`` collected transitions (0: constant)."""
+    if h.lr_half_life:
+        for group in optimizer.param_groups:
+            group["lr"] = h.lr * 0.5 ** (transitions / h.lr_half_life)
+
+
+def learn_due(trainer) -> None:
+    """The gradient steps a trainer owes for the transitions just collected: ``replay_ratio`` per
+    transition, the fraction carried in ``trainer.update_credit`` (so resume stays exact)."""
+    trainer.update_credit += trainer.hyper.replay_ratio * trainer.env.num_envs
+    n = int(trainer.update_credit)
+    trainer.update_credit -= n
+    for _ in range(n):
+        trainer.last_loss = trainer.learn()
+
+
 def env_state(env: MissionEnv) -> dict:
     """The mission state of a vectorised env (MissionEnv.get_state) as tensors and JSON."""
     st = env.get_state()
@@ -153,9 +170,7 @@ class DQNTrainer:
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.policy.share_first_grad()
-        if h.lr_half_life:
-            for group in self.optimizer.param_groups:
-                group["lr"] = h.lr * 0.5 ** (self.transitions / h.lr_half_life)
+        decay_lr(self.optimizer, h, self.transitions)
         self.optimizer.step()
         self.updates += 1
         if self.updates % h.target_sync == 0:
@@ -179,11 +194,7 @@ class DQNTrainer:
         self.transitions += self.env.num_envs
         self.episodes += int(info["ended"].sum())
         if self.replay.size > h.learning_starts:
-            self.update_credit += h.replay_ratio * self.env.num_envs
-            n = int(self.update_credit)
-            self.update_credit -= n
-            for _ in range(n):
-                self.last_loss = self.learn()
+            learn_due(self)
         return info
 
     def _n_step_transition(self):

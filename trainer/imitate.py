@@ -30,7 +30,7 @@ from mission import N_ACTIONS, MissionEnv, Scenario
 from mission.baselines import planner_policy
 from mission.errors import InputError
 
-from .dqn import env_state, load_env_state
+from .dqn import decay_lr, env_state, learn_due, load_env_state
 from .hyper import Hyper
 from .qnet import StackedQNet
 
@@ -138,9 +138,7 @@ class ImitationTrainer:
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.policy.share_first_grad()
-        if self.hyper.lr_half_life:
-            for group in self.optimizer.param_groups:
-                group["lr"] = self.hyper.lr * 0.5 ** (self.transitions / self.hyper.lr_half_life)
+        decay_lr(self.optimizer, self.hyper, self.transitions)
         self.optimizer.step()
         self.updates += 1
         return float(loss.detach()) / self.scenario.n_drones
@@ -155,11 +153,7 @@ class ImitationTrainer:
         self.transitions += self.env.num_envs
         self.episodes += int(info["ended"].sum())
         if self.data.size > h.learning_starts:
-            self.update_credit += h.replay_ratio * self.env.num_envs
-            n = int(self.update_credit)
-            self.update_credit -= n
-            for _ in range(n):
-                self.last_loss = self.learn()
+            learn_due(self)
         return info
 
     # -------------------------------------------------------------- checkpoint
