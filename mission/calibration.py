@@ -91,11 +91,10 @@ def from_dict(doc, where: str = "calibration") -> Calibration:
 
 def read(path) -> Calibration:
     """A calibration file; refused like a bad scenario file (one line naming the file and why)."""
+    from .textfile import read_text_file
+
     p = Path(path)
-    try:
-        text = p.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"cannot read calibration file {p}: {getattr(exc, 'strerror', None) or exc}") from None
+    text = read_text_file(p, "calibration file")  # a folder, a binary, a non-UTF-8 file: one line naming it
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
