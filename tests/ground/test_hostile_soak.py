@@ -7,6 +7,7 @@ socket, log and clock a mission opens must be closed by the time it ends.
 Marked slow: `pytest -m slow tests/ground/test_hostile_soak.py` (CI runs it)."""
 from __future__ import annotations
 
+import gc
 import os
 import threading
 
@@ -23,6 +24,9 @@ def _rss_kb() -> int:
 
 
 def _fds() -> int:
+    # Earlier tests in this worker process may leave sockets to the garbage collector; collect
+    # them first so that what is counted is what the missions themselves keep open.
+    gc.collect()
     return len(os.listdir("/proc/self/fd"))
 
 
