@@ -113,8 +113,10 @@ def place_bundle(tmp: Path, out: Path, force: bool) -> None:
 
 
 def export_bundle(scenario: Scenario, qnet, out_dir, provenance: dict[str, Any] | None = None, *,
-                  force: bool = False, parity_states: int = DEFAULT_STATES, seed: int = 0) -> dict[str, Any]:
-    """Write a parity-checked bundle of ``qnet`` (a trainer.qnet.StackedQNet) for ``scenario``.
+                  force: bool = False, parity_states: int = DEFAULT_STATES, seed: int = 0,
+                  calibration=None) -> dict[str, Any]:
+    """Write a parity-checked bundle of ``qnet`` (a trainer.qnet.StackedQNet) for ``scenario``;
+    ``calibration``: the mission.calibration.CalibrationFile a calibrated scenario came from, if known.
 
     Returns the manifest. Raises ValueError (and writes nothing) if the network does not
     fit the scenario, holds non-finite weights, or fails the parity check.
@@ -123,11 +125,14 @@ def export_bundle(scenario: Scenario, qnet, out_dir, provenance: dict[str, Any] 
     if parity_states < 1:
         raise InputError(f"parity_states must be >= 1, got {parity_states}")
     weights = _check_network(scenario, qnet)
+    from mission.calibration import manifest_section
+
+    cal_section = manifest_section(scenario, calibration)  # before anything is staged
     tmp = new_stage(out, force)
     try:
         files, arrays, onnx_info = _write_files(tmp, scenario, qnet, weights)
         network = network_section(scenario.n_drones, qnet.obs_size, qnet.hidden, qnet.n_actions)
-        manifest = build_manifest(scenario, network, files, arrays, onnx_info, dict(provenance or {}))
+        manifest = build_manifest(scenario, network, files, arrays, onnx_info, dict(provenance or {}), cal_section)
         json.dumps(manifest, default=json_default)  # fail on bad provenance before any parity work
         _write_manifest(tmp, manifest)
         manifest["parity"] = run_parity(qnet, tmp, manifest, n_states=parity_states, seed=seed)
@@ -142,9 +147,11 @@ def export_bundle(scenario: Scenario, qnet, out_dir, provenance: dict[str, Any] 
     return manifest
 
 
-def export_run(run_dir, out_dir, checkpoint=None, **kwargs) -> dict[str, Any]:
+def export_run(run_dir, out_dir, checkpoint=None, calibration=None, **kwargs) -> dict[str, Any]:
     """Export a training run: its latest checkpoint, or ``checkpoint`` (a file path, or a
-    name inside RUN_DIR or RUN_DIR/checkpoints). Read by the trainer's own loader."""
+    name inside RUN_DIR or RUN_DIR/checkpoints). Read by the trainer's own loader.
+    ``calibration`` (a mission.calibration.CalibrationFile, `--calibration`): a run on the preset's
+    model is exported with it; a calibrated run refuses another (mission.calibration.for_run)."""
     from trainer.checkpoint import load_checkpoint
 
     run = Path(run_dir)
@@ -160,7 +167,12 @@ def export_run(run_dir, out_dir, checkpoint=None, **kwargs) -> dict[str, Any]:
     provenance = {"run_dir": str(run.resolve()), "checkpoint": str(ckpt.path)} | dict(ckpt.provenance or {})
     if ckpt.hyper:
         provenance.setdefault("hyper", _plain(ckpt.hyper))
-    return export_bundle(ckpt.scenario, ckpt.qnet, out_dir, provenance, **kwargs)
+    from mission import calibration as cal
+
+    scenario = cal.for_run(ckpt.scenario, calibration, f"run {run}")
+    kept = cal.stored_in(run) if calibration is None and cal.tag_of(scenario) else None
+    calibration = calibration or (kept if kept is not None and kept.tag == cal.tag_of(scenario) else None)
+    return export_bundle(scenario, ckpt.qnet, out_dir, provenance, calibration=calibration, **kwargs)
 
 
 def _plain(obj: Any) -> Any:

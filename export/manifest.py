@@ -52,12 +52,14 @@ def geo_section(s: Scenario) -> dict[str, Any]:
 
 
 def build_manifest(s: Scenario, network: dict[str, Any], files: dict[str, dict], arrays: dict[str, dict],
-                   onnx: dict[str, Any], provenance: dict[str, Any]) -> dict[str, Any]:
+                   onnx: dict[str, Any], provenance: dict[str, Any], calibration: dict | None = None) -> dict[str, Any]:
     return {
         "format": BUNDLE_FORMAT,
         "schema_version": SCHEMA_VERSION,
         "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "scenario": s.to_dict(),
+        # the energy model the shield trusts: null = the preset's; else mission.calibration.manifest_section
+        "calibration": calibration,
         "encoder": {
             "version": ENCODER_VERSION,
             "function": "mission.encoder.encode",

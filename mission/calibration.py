@@ -117,3 +117,111 @@ def apply(s, cal: Calibration):
                          p_execute=cal.payload_w / unit_w, battery=cal.usable_wh * 3600.0 / t.joules_per_unit)
     except InputError as exc:
         raise InputError(f"the calibration does not fit scenario {s.name!r}: {exc}") from None
+
+
+# ---------------------------------------------------------------- which calibration a run or bundle carries
+#: the scenario name's mark of a calibrated model: ``<preset>+cal-<8 hex of the document's digest>``
+TAG = "+cal-"
+#: a calibrated training run keeps its calibration file here, so its exports can record it whole
+RUN_FILE = "calibration.json"
+_HEX = set("0123456789abcdef")
+
+
+@dataclass(frozen=True)
+class CalibrationFile:
+    """A calibration as read from its file: the document, where it came from, and the sha256 of its bytes."""
+    cal: Calibration
+    path: Path
+    file_sha256: str
+
+    @property
+    def tag(self) -> str:
+        return self.cal.digest[:8]
+
+
+def load(path) -> CalibrationFile:
+    """:func:`read`, keeping the file's own hash (a bundle's manifest records both)."""
+    from .textfile import read_text_file
+
+    cal = read(path)
+    text = read_text_file(Path(path), "calibration file")  # strict UTF-8: encoding it again gives the bytes read
+    return CalibrationFile(cal, Path(path), hashlib.sha256(text.encode("utf-8")).hexdigest())
+
+
+def tag_of(s) -> str | None:
+    """The calibration a scenario (or a scenario name) carries, 8 hex digits; None: the preset's own model."""
+    name = s if isinstance(s, str) else s.name
+    _, sep, tag = name.rpartition(TAG)
+    return tag if sep and len(tag) == 8 and set(tag) <= _HEX else None
+
+
+def model_of(s) -> dict:
+    """The energy model a scenario's shield trusts, in the calibration's terms (watts, Wh)."""
+    w = s.unit_watts
+    return {"hover_w": s.p_hover * w, "forward_w": s.p_forward * w, "payload_w": s.p_execute * w,
+            "usable_wh": s.battery_wh}
+
+
+def manifest_section(s, cf: CalibrationFile | None = None) -> dict | None:
+    """A bundle manifest's ``calibration`` section: None for the preset's model; else the tag, the model the
+    shield trusts (from the scenario) and, when the file is known, the fit and the hashes of document and file."""
+    tag = tag_of(s)
+    if tag is None:
+        if cf is not None:
+            raise ValueError(f"scenario {s.name!r} is not calibrated, yet a calibration file was given")
+        return None
+    if cf is not None and cf.tag != tag:
+        raise InputError(f"calibration file {cf.path} (cal-{cf.tag}) is not the one scenario {s.name!r} carries")
+    return {"id": tag, "model": model_of(s),
+            "sha256": cf.cal.digest if cf else None,  # of the document (sorted JSON): reformatting keeps it
+            "file": {"name": cf.path.name, "sha256": cf.file_sha256} if cf else None,
+            "fit": cf.cal.to_dict() if cf else None}
+
+
+def check_section(section, s, where: str) -> None:
+    """A manifest's calibration section agrees with its scenario (tag and model), else the bundle was edited."""
+    tag = tag_of(s)
+    if section is None:
+        return  # a bundle from before the section: its scenario's name still says which model it trusts
+    ok = isinstance(section, dict) and section.get("id") == tag and isinstance(section.get("model"), dict)
+    if ok:
+        want = model_of(s)
+        got = section["model"]
+        ok = set(got) == set(want) and all(isinstance(got[k], (int, float)) and not isinstance(got[k], bool)
+                                           and math.isclose(got[k], want[k], rel_tol=1e-9) for k in want)
+    if not ok:
+        raise InputError(f"{where}: its calibration section does not match its scenario {s.name!r} "
+                         "(the manifest was edited); export the bundle again")
+
+
+def for_run(s, cf: CalibrationFile | None, where: str):
+    """The scenario a run is evaluated or exported with under ``--calibration``: a run on the preset's model
+    takes the calibration; a calibrated run keeps its own and refuses any other (one run, one calibration)."""
+    if cf is None:
+        return s
+    tag = tag_of(s)
+    if tag is None:
+        return apply(s, cf.cal)
+    if tag == cf.tag:
+        return s
+    raise InputError(f"--calibration {cf.path} (cal-{cf.tag}) is not the calibration {where} was trained with "
+                     f"(cal-{tag}); a run keeps the one it was trained with: drop --calibration")
+
+
+def require_carried(section, s, cf: CalibrationFile, where: str) -> None:
+    """``--calibration`` beside a bundle asks that the bundle's shield trusts exactly this calibration."""
+    check_section(section, s, where)
+    tag = tag_of(s)
+    if tag is None:
+        raise InputError(f"--calibration {cf.path}: {where} trusts its scenario's own energy model, not a "
+                         f"calibration; export the run again with --calibration {cf.path}")
+    full = section.get("sha256") if isinstance(section, dict) else None
+    if (cf.cal.digest != full) if full else (cf.tag != tag):
+        raise InputError(f"--calibration {cf.path} (cal-{cf.tag}) is not the calibration {where} trusts "
+                         f"(cal-{tag}); use a bundle exported with it, or drop --calibration")
+
+
+def stored_in(run_dir) -> CalibrationFile | None:
+    """The calibration file a calibrated run kept (``RUN_FILE``), or None."""
+    p = Path(run_dir) / RUN_FILE
+    return load(p) if p.is_file() else None

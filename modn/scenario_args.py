@@ -13,9 +13,9 @@ def add_scenario_args(p: argparse.ArgumentParser, default: str | None = "paper-f
                    help="use the authors' code's numbers: battery 1200, hover 2, full-move edge energy, success = battery >= 0")
     g.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a scenario field, e.g. --set battery=1200 --set airframe.mass_kg=2.5 (repeatable)")
-    g.add_argument("--calibration", default=None, metavar="CAL.json",
-                   help="the energy model fitted by `modn calibrate` (power terms and usable battery; "
-                        "applied after --set; a run and its bundles carry it in their scenario, docs/energy.md)")
+    from modn.calibration_args import add_calibration_arg
+
+    add_calibration_arg(g, "scenario")  # the one declaration of --calibration (modn/calibration_args.py)
 
 
 def scenario_from_args(args: argparse.Namespace):

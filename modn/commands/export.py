@@ -40,6 +40,9 @@ def add_arguments(p) -> None:
     p.add_argument("--int8-weights", choices=("wide", "packed"), default="wide",
                    help="int8 weight layout: int16 pairs for one SMLAD per two multiply-adds, or packed bytes "
                         "(half the flash, SXTB16 first; default: wide)")
+    from modn.calibration_args import add_calibration_arg
+
+    add_calibration_arg(p, "run")  # from a bundle (with --target): must be the bundle's own
     p.add_argument("--target-states", type=int, default=1000,
                    help="world states for the target's parity gate (default: 1000)")
 
@@ -47,7 +50,11 @@ def add_arguments(p) -> None:
 def run(args) -> int:
     from export.bundle_writer import export_run
 
+    from modn.calibration_args import calibration_file, check_target_source
+
+    cf = calibration_file(args)  # a bad file: one line, before anything is staged
     if args.target:
+        check_target_source(args, cf)
         from export.targets.build import export_target, summary as target_summary
 
         manifest = export_target(args.run_dir, args.out, args.target, quant=args.quant, drone=args.drone,
@@ -59,7 +66,7 @@ def run(args) -> int:
     if args.drone is not None or args.quant != "float32":
         raise InputError("--drone and --quant apply to a generated target: add --target c (or lua)")
     manifest = export_run(args.run_dir, args.out, checkpoint=args.checkpoint, force=args.force,
-                          parity_states=args.parity_states, seed=args.seed)
+                          parity_states=args.parity_states, seed=args.seed, calibration=cf)
     if args.json:
         print(json.dumps(manifest, indent=2))
     else:

@@ -20,6 +20,9 @@ def add_arguments(p) -> None:
                    help="scenario preset or .json file; must be the bundle's (default: the bundle's own)")
     p.add_argument("--mission", metavar="FILE", default=None,
                    help="fly this mission file instead ({'scenario': ..., 'tasks': [{'cell': [x, y], 'length': n}]})")
+    from modn.calibration_args import add_calibration_arg
+
+    add_calibration_arg(p, "bundle")
     add_flags(p, FlySettings)  # --seed, --speed, --faults, --max-steps, --margin, --timeout, --link (ground/fly_settings.py)
     p.add_argument("--sign", action="store_true", help="sign every MAVLink frame with a fresh random 32-byte key")
     p.add_argument("--signing-key", metavar="FILE", default=None,
@@ -46,6 +49,9 @@ def run(args) -> int:
 
     settings = from_args(FlySettings, args)  # every flag's range, before any file is read
     check_output_dir(args.logs, "--logs")
+    from modn.calibration_args import check_bundle
+
+    check_bundle(args, args.bundle)  # the shield trusts the bundle's model; --calibration only asks which
     scenario, missions = None, None
     if args.mission:
         scenario, missions = read_mission_file(args.mission)

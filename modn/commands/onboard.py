@@ -37,6 +37,9 @@ def add_arguments(p) -> None:
     p.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing key file (32 raw bytes or 64 hex digits); unsigned frames are then rejected")
     p.add_argument("--log", metavar="FILE", help="append one JSON line per decision (and a summary) to FILE")
+    from modn.calibration_args import add_calibration_arg
+
+    add_calibration_arg(p, "bundle")
     # --speed, --timeout; --start-at, --max-steps, --margin (onboard/settings.py, docs/onboard.md "Flags")
     add_flags(p, CompanionRun, skip=("drone",))
     add_flags(p, AgentConfig)
@@ -113,6 +116,9 @@ def run(args) -> int:
     with for_flag("--drone", when="drone "):  # the bundle's K bounds the index
         runtime = load_bundle(args.bundle, drone=args.drone)
     s = runtime.scenario
+    from modn.calibration_args import check_bundle
+
+    check_bundle(args, args.bundle)  # the shield trusts the bundle's model; --calibration only asks which
     key = load_key(args.signing_key, flag="--signing-key") if args.signing_key else None
     own_only = _check_links(args)
     missions = _missions(args, s) if own_only else None

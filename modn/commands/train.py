@@ -42,6 +42,10 @@ def add_arguments(p) -> None:
 def scenario_for(args):
     """The scenario of the flags, or None when a resumed run should take its own."""
     if args.scenario is None and not args.overrides and not args.authors_code and args.reward is None:
+        if args.resume:
+            from modn.calibration_args import check_resume
+
+            check_resume(args)  # a resumed run keeps its model: --calibration may only name the same one
         return None
     if args.scenario is None:
         args.scenario = "paper-fixed"
@@ -87,6 +91,9 @@ def run(args) -> int:
                   file=sys.stderr)
         summary = train(args.out, scenario, hyper_from_args(args), budget, progress=not args.no_progress,
                         tensorboard=args.tensorboard)
+    from modn.calibration_args import keep_in_run
+
+    keep_in_run(args.out, args)  # the run keeps its calibration file for its exports' manifests
     if args.json:
         print(json.dumps({k: v for k, v in summary.items() if k != "validations"}))
     else:

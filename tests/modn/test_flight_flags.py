@@ -11,6 +11,7 @@ through fails its case at once instead of flying.
 """
 from __future__ import annotations
 
+import json
 import time
 
 import pytest
@@ -61,6 +62,8 @@ def files(tmp_path_factory):
 
     tiny = presets.get("tiny")
     (d / "tiny_mission.json").write_text(sample_missions(tiny, 1, 0).to_json(tiny))
+    (d / "cal.json").write_text(json.dumps({"hover_w": 200.0, "forward_w": 120.0, "payload_w": 140.0, "usable_wh": 70.0,
+                                            "residual_p99_w": 3.0, "samples": 40}))  # valid, carried by no bundle here
     return d
 
 
@@ -93,6 +96,7 @@ class Paths:
         self.binary, self.latin1, self.broken = str(f / "binary.json"), str(f / "latin1.json"), str(f / "broken.json")
         self.a_file, self.a_folder = str(f / "a_file"), str(f / "a_folder")
         self.b, self.good_mission = str(bundle), str(f / "tiny_mission.json")
+        self.cal = str(f / "cal.json")
 
 
 SEED = _numbers("--seed", ("-1", "4294967296", "1.5", *NUMBER_JUNK))
@@ -131,11 +135,18 @@ def _fly_cases(p: Paths) -> dict:
         "--logs": [V("--logs", p.a_file), V("--logs", p.a_file + "/sub")],
         "--gcs": [V("--gcs", "tcp:127.0.0.1:5760"), V("--gcs", "udpout:127.0.0.1:99999"), V("--gcs", "nonsense")],
         "--json": [V("--json=yes")],
+        "--calibration": _bundle_calibration_cases(p),
     }
+
+
+def _bundle_calibration_cases(p: Paths) -> list:
+    """Beside a bundle --calibration only asks which model its shield trusts: bad files, and a good one it does not carry."""
+    return [V("--calibration", v) for v in (p.missing, p.binary, p.latin1, p.broken, p.a_folder, p.good_mission, p.cal)]
 
 
 def _onboard_cases(p: Paths) -> dict:
     return {
+        "--calibration": _bundle_calibration_cases(p),
         "--bundle": [V("--bundle", p.missing, "--drone", "0", base=False),
                      V("--bundle", p.binary, "--drone", "0", base=False)],
         "--drone": [V("--bundle", p.b, "--drone", v, base=False) for v in ("-1", "2", "250", "1.5", *NUMBER_JUNK)],
