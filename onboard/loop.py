@@ -317,16 +317,13 @@ class Agent:
 
     def _decide(self, n: int, now: float, state: WorldState, t0: float) -> None:
         k = self.drone
-        record = {"t": round(now, 3), "step": n, "drone": k, "state": state.to_log()}
         if not state.ok:
             self.stale_run += 1
             self.counts["holds"] += 1
             self.vehicle.set_capture(False, now)
             self.vehicle.hold_here(state.pos[k])
             self.world.commit(state, int(Action.HOVER))
-            record.update(q=None, chosen=None, executed=int(Action.HOVER), reason=f"hold: {state.problem}",
-                          latency_ms=round((time.perf_counter() - t0) * 1e3, 4))
-            self.log.write(record)
+            self._record(n, now, state, None, None, int(Action.HOVER), f"hold: {state.problem}", t0)
             self._tell(state, HOLD_ACTION, now)
             self.say(S.MAV_SEVERITY_WARNING, f"hold: {state.problem}")
             if self.stale_run >= self.cfg.stale_return_steps:
@@ -336,14 +333,11 @@ class Agent:
         d = decide(self.rt, self.shield, self.s, k, state)  # onboard/decision.py, shared with ground/replay.py
         q, chosen, executed, verdict = d.q, d.chosen, d.executed, d.verdict
         if d.why == "non-finite":
-            record.update(q=q.tolist(), chosen=None, executed=int(Action.HOVER), reason="non-finite Q-values")
-            self.log.write(record)
+            self._record(n, now, state, q.tolist(), None, int(Action.HOVER), "non-finite Q-values")
             self._tell(state, HOLD_ACTION, now)
             return self._failsafe("non-finite Q-values", now)
         if d.why == "park":
-            record.update(q=np.round(q, 5).tolist(), chosen=chosen, executed=int(Action.HOVER),
-                          reason="park: battery at the landing reserve at the base")
-            self.log.write(record)
+            self._record(n, now, state, q, chosen, int(Action.HOVER), "park: battery at the landing reserve at the base")
             self._tell(state, PARK_ACTION, now)
             left = int(state.remaining.sum())
             if left:  # the pack cannot do more safely: say so (docs/onboard.md, "The adaptive reserve")
@@ -363,8 +357,20 @@ class Agent:
             self.say(S.MAV_SEVERITY_WARNING, f"shield veto: {Action(chosen).name} -> {Action(executed).name}")
         elif verdict is Verdict.CLIPPED:
             self.counts["clipped"] += 1
-        record.update(q=np.round(q, 5).tolist(), chosen=chosen, executed=executed, reason=verdict.value,
-                      latency_ms=round((time.perf_counter() - t0) * 1e3, 4))
+        self._record(n, now, state, q, chosen, executed, verdict.value, t0)
+
+    def _record(self, n: int, now: float, state: WorldState, q, chosen, executed: int, reason: str,
+                t0: float | None = None) -> None:
+        """The decision's log line (``q``: Q-values, rounded to 5 digits unless already a list;
+        ``t0``: its start, for ``latency_ms``). Built only when a log is written: at K = 26 the
+        state alone is a few hundred numbers to round and list, on every decision."""
+        if self.log.path is None:
+            return
+        record = {"t": round(now, 3), "step": n, "drone": self.drone, "state": state.to_log(),
+                  "q": None if q is None else (q if isinstance(q, list) else np.round(q, 5).tolist()),
+                  "chosen": chosen, "executed": executed, "reason": reason}
+        if t0 is not None:
+            record["latency_ms"] = round((time.perf_counter() - t0) * 1e3, 4)
         self.log.write(record)
 
     def _tell(self, state: WorldState, action: int, now: float) -> None:

@@ -34,6 +34,7 @@ energy is the model's by construction), so `modn fly`'s simulation vetoes as the
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 
@@ -87,6 +88,37 @@ def late_share(s: Scenario, hover_steps_per_step) -> np.ndarray:
 def late_share_exact(s: Scenario, steps) -> np.ndarray:
     """The waiting share when every decision is on time (the pure simulation): the prior alone."""
     return late_share(s, PRIOR_LATE_STEPS / (np.asarray(steps, float) + PRIOR_LATE_N))
+
+
+def _profile(s: Scenario, pos, executed):
+    """(model energy, share of the step in forward flight) of ``executed`` from cell ``pos``, batched."""
+    pos = np.asarray(pos, np.int64)
+    a = clip_to_grid(s, pos, np.asarray(executed, np.int64))
+    nxt = np.clip(pos + DISPLACEMENT[a], 0, s.grid_size - 1)
+    energy = airborne_step_energy(s, pos, nxt, a)
+    steps = np.abs(nxt - pos).sum(axis=-1)  # 2: a diagonal flies the whole step, 1: a straight move 1/sqrt(2) of it
+    fly = np.where(IS_MOVE[a], np.where(steps == 2, 1.0, np.where(steps == 1, math.sqrt(0.5), 0.0)), 0.0)
+    return energy, fly
+
+
+@lru_cache(maxsize=64)
+def _profile_table(s: Scenario) -> list:
+    """[cell][action] -> (energy, fly) of every action from every cell, once per scenario (a commit
+    reads one entry instead of a dozen numpy calls on one drone)."""
+    n = s.grid_size
+    pos = np.broadcast_to(np.stack(np.divmod(np.arange(n * n), n), axis=-1)[:, None, :], (n * n, 10, 2))
+    energy, fly = _profile(s, pos, np.broadcast_to(np.arange(10), (n * n, 10)))
+    return [list(zip(e, f)) for e, f in zip(energy.tolist(), fly.tolist())]
+
+
+def step_profile(s: Scenario, pos, executed: int) -> tuple[float, float]:
+    """(model energy, forward-flight share) of the own drone's step: the table's entry, the same
+    numbers as the batch computation (tests/onboard/test_latency_reserve.py)."""
+    n, x, y = s.grid_size, int(pos[0]), int(pos[1])
+    if 0 <= x < n and 0 <= y < n and 0 <= executed < 10:
+        return _profile_table(s)[x * n + y][executed]
+    energy, fly = _profile(s, pos, executed)
+    return float(energy), float(fly)
 
 
 class ReserveEstimator:
@@ -159,12 +191,7 @@ class ReserveEstimator:
             over = max(0.0, (t - self.recent[-1][0]) / self.dt - 1.0)
             self.overrun += over
             self.max_overrun = max(self.max_overrun, over)
-        pos = np.asarray(pos, np.int64)
-        a = clip_to_grid(s, pos, np.int64(executed))
-        nxt = np.clip(pos + DISPLACEMENT[a], 0, s.grid_size - 1)
-        energy = float(airborne_step_energy(s, pos, nxt, a))
-        steps = int(np.abs(nxt - pos).sum())  # 2: a diagonal flies the whole step, 1: a straight move 1/sqrt(2) of it
-        fly = {2: 1.0, 1: math.sqrt(0.5)}.get(steps, 0.0) if bool(IS_MOVE[a]) else 0.0
+        energy, fly = step_profile(s, pos, int(executed))
         self.recent.append((float(t), energy, fly))
         if len(self.recent) > WINDOW:  # ended long before any reading that is fresh enough to use
             old = self.recent.pop(0)

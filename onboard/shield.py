@@ -17,12 +17,16 @@ way home (docs/onboard.md, "The adaptive reserve").
 from __future__ import annotations
 
 from enum import Enum
+from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 
 from mission import Scenario
+from mission.energy import step_energy
 from mission.errors import InputError
-from mission.safety import action_mask, clip_to_grid
+from mission.grid import DISPLACEMENT, N_ACTIONS
+from mission.safety import action_mask, clip_to_grid, in_grid_mask
 
 
 class Verdict(str, Enum):
@@ -60,6 +64,33 @@ def shield_actions(s: Scenario, pos: np.ndarray, battery: np.ndarray, actions: n
     return np.where(ok, actions, home), ~ok
 
 
+class CellTables(NamedTuple):
+    """What :func:`shield_actions` computes for one drone, per (cell, action), once per mission:
+    nested lists indexed ``[cell][action]`` (plain floats and ints: one decision reads one entry
+    of each, and list indexing is ~50x cheaper than a numpy call)."""
+
+    clipped: list   # the action the grid flies (clip_to_grid)
+    cost: list      # step_energy of that action from the cell (as action_mask computes it)
+    br_next: list   # B_R of the cell the action lands in
+    in_grid: list   # in_grid_mask
+    home: list      # [cell] -> the first move home (Scenario.home_actions)
+
+
+@lru_cache(maxsize=64)
+def cell_tables(s: Scenario) -> CellTables:
+    """The shield's per-cell tables, built with the very functions :func:`shield_actions` calls
+    (mission/safety.py, mission/energy.py) on every (cell, action) at once, so each entry holds
+    the value the batch call computes for it, bit for bit."""
+    n = s.grid_size
+    pos = np.stack(np.divmod(np.arange(n * n), n), axis=-1)                  # (cells, 2)
+    actions = np.broadcast_to(np.arange(N_ACTIONS), (n * n, N_ACTIONS))
+    p = np.broadcast_to(pos[:, None, :], (n * n, N_ACTIONS, 2))
+    nxt = np.clip(p + DISPLACEMENT[actions], 0, n - 1)
+    return CellTables(clip_to_grid(s, p, actions).tolist(), step_energy(s, p, nxt, actions).tolist(),
+                      s.return_energy_table[nxt[..., 0] * n + nxt[..., 1]].tolist(), in_grid_mask(s, pos).tolist(),
+                      s.home_actions.tolist())
+
+
 class Shield:
     """The per-drone view used by the onboard loop. ``adaptive=False`` keeps the nominal reserve
     (ratio 1, no waiting share): the shield as it was before onboard/reserve.py, for comparison."""
@@ -70,6 +101,7 @@ class Shield:
         if not np.isfinite(self.margin) or self.margin < 0:
             raise InputError(f"shield margin must be a number >= 0, got {margin!r}")
         self.adaptive = bool(adaptive)
+        self.tables = cell_tables(scenario)
 
     def terms(self, ratio: float, late: float, extra_steps: float) -> tuple[float, float, float]:
         """(ratio, late share, margin) the reserve is kept with: one late decision's hover
@@ -80,12 +112,26 @@ class Shield:
 
     def filter(self, pos: np.ndarray, battery: float, action: int, ratio: float = 1.0, late: float = 0.0,
                extra_steps: float = 0.0) -> tuple[int, Verdict]:
-        pos = np.asarray(pos, np.int64)
+        """:func:`shield_actions` for one drone, read from the per-cell tables: the same float
+        operations in the same order on the same values, so the same verdict to the last bit
+        (tests/onboard/test_latency_shield.py compares the two on every cell and action)."""
         r, lt, m = self.terms(ratio, late, extra_steps)
-        executed, vetoed = shield_actions(self.s, pos, np.float64(battery), np.int64(action), m, r, lt)
+        n, a = self.s.grid_size, int(action)
+        x, y = int(pos[0]), int(pos[1])
+        if not (0 <= x < n and 0 <= y < n and 0 <= a < N_ACTIONS):  # never on the loop's path: the batch rule
+            executed, vetoed = shield_actions(self.s, np.asarray(pos, np.int64), np.float64(battery), np.int64(a),
+                                              m, r, lt)
+            executed, vetoed = int(executed), bool(vetoed)
+        else:
+            tb, cell = self.tables, x * n + y
+            c, home = tb.clipped[cell][a], tb.home[cell]
+            # action_mask: left = B - cost * r >= r * ((1 + late) * B_R(next) + margin); home always allowed
+            ok = c == home or (tb.in_grid[cell][c]
+                               and float(battery) - tb.cost[cell][c] * r >= r * ((1.0 + lt) * tb.br_next[cell][c] + m))
+            executed, vetoed = (c, False) if ok else (home, True)
         if vetoed:
-            return int(executed), Verdict.RESERVE
-        return int(executed), Verdict.POLICY if int(executed) == int(action) else Verdict.CLIPPED
+            return executed, Verdict.RESERVE
+        return executed, Verdict.POLICY if executed == a else Verdict.CLIPPED
 
     def must_park(self, battery: float, ratio: float = 1.0, extra_steps: float = 0.0) -> bool:
         """At the base: would one more hover step (P_H, drained at ``ratio``) leave less than the

@@ -84,6 +84,9 @@ class WorldModel:
         self.last_action = np.full(K, int(Action.HOVER), np.int64)
         self.reserve = ReserveEstimator(scenario)
         self._own_battery_age = math.inf
+        self._tasks_key: tuple | None = None
+        self._tasks: tuple[np.ndarray, np.ndarray] | None = None
+        self._vehicles: tuple[object, list] | None = None  # (the link's table, its K rows in drone order)
 
     def tasks(self, link: Link) -> tuple[np.ndarray, np.ndarray]:
         """Task cells (n_tasks, 2) and remaining lengths from the board; BundleMismatch if they cannot fit."""
@@ -92,11 +95,25 @@ class WorldModel:
             raise LookupError("task board incomplete")
         if board.count != s.n_tasks:
             raise BundleMismatch(f"the fleet flies {board.count} tasks, the bundle's scenario has {s.n_tasks}")
+        # the board changes a few times per mission and is read every decision: the arrays are
+        # rebuilt (and checked) only when a cell or a remaining length differs from the last read
+        key = (tuple([board.cells[j] for j in range(s.n_tasks)]), tuple([board.remaining[j] for j in range(s.n_tasks)]))
+        if key != self._tasks_key:
+            self._tasks = self._task_arrays(board)
+            self._tasks_key = key
+        return self._tasks
+
+    def _task_arrays(self, board) -> tuple[np.ndarray, np.ndarray]:
+        """The board as (task cells, remaining), read-only: every decision on it shares them."""
+        s = self.s
         cells = np.array([board.cells[j] for j in range(s.n_tasks)], np.int64)
         if np.any((cells < 0) | (cells >= s.n_cells)) or np.any(cells == s.base_index):
             raise BundleMismatch(f"task cells {cells.tolist()} do not fit the {s.grid_size}x{s.grid_size} grid of the bundle")
         remaining = np.array([board.remaining[j] for j in range(s.n_tasks)], np.int64)
-        return np.stack([cells // s.grid_size, cells % s.grid_size], axis=-1), remaining
+        task_xy = np.stack([cells // s.grid_size, cells % s.grid_size], axis=-1)
+        for a in (task_xy, remaining):
+            a.setflags(write=False)
+        return task_xy, remaining
 
     def battery_units(self, energy_consumed_hj: int) -> float:
         return self.s.battery - energy_consumed_hj * 100.0 / self.s.joules_per_unit
@@ -109,18 +126,20 @@ class WorldModel:
             task_xy, remaining = self.tasks(link)
         except LookupError as exc:
             task_xy, remaining, problem = np.zeros((s.n_tasks, 2), np.int64), np.ones(s.n_tasks, np.int64), str(exc)
-        vs = [link.vehicles[k + 1] for k in range(K)]
+        if self._vehicles is None or self._vehicles[0] is not link.vehicles:
+            self._vehicles = (link.vehicles, [link.vehicles[k + 1] for k in range(K)])
         inf = math.inf
-        p_age = np.array([inf if v.position_at is None else now - v.position_at for v in vs])
-        b_age = np.array([inf if v.battery_at is None else now - v.battery_at for v in vs])
-        north = np.array([v.north for v in vs])
-        east = np.array([v.east for v in vs])
+        # one pass over the fleet's rows, one array: (K, 5) position age, battery age, north, east, energy
+        rows = np.array([(inf if v.position_at is None else now - v.position_at,
+                          inf if v.battery_at is None else now - v.battery_at, v.north, v.east, v.energy_consumed_hj)
+                         for v in self._vehicles[1]], float).reshape(K, 5)
+        p_age, b_age, north, east = rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3]
         heard = np.isfinite(p_age) & np.isfinite(b_age)
         north, east = np.where(heard, north, 0.0), np.where(heard, east, 0.0)
         ages = np.maximum(p_age, b_age)
         x, y = ned_to_cell(s, north, east)  # one vectorised call for the whole fleet
         pos = np.stack([x, y], axis=-1).astype(np.int64)
-        battery = s.battery - np.array([v.energy_consumed_hj for v in vs], float) * 100.0 / self.s.joules_per_unit
+        battery = s.battery - rows[:, 4] * 100.0 / self.s.joules_per_unit
         if problem is None:
             problem = self._problem(heard, p_age, b_age, ned_in_grid(s, north, east))
         last = self._infer_last(pos, task_xy, remaining) if problem is None else self.last_action.copy()

@@ -1,0 +1,37 @@
+"""The adaptive reserve reads each committed action's model energy and flight share from a
+per-scenario table (onboard/reserve.py, ``step_profile``): the same numbers, to the last bit, as
+computing them for the one drone with the mission's energy and grid rules."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mission import presets
+from mission.energy import airborne_step_energy
+from mission.grid import DISPLACEMENT, IS_MOVE
+from mission.safety import clip_to_grid
+from onboard.reserve import step_profile
+
+
+def _one(s, pos, executed):
+    """The per-commit computation the table replaces, for one drone."""
+    pos = np.asarray(pos, np.int64)
+    a = clip_to_grid(s, pos, np.int64(executed))
+    nxt = np.clip(pos + DISPLACEMENT[a], 0, s.grid_size - 1)
+    energy = float(airborne_step_energy(s, pos, nxt, a))
+    steps = int(np.abs(nxt - pos).sum())
+    return energy, ({2: 1.0, 1: math.sqrt(0.5)}.get(steps, 0.0) if bool(IS_MOVE[a]) else 0.0)
+
+
+@pytest.mark.parametrize("name", ["paper-fixed", "grid-8", "density-10", "tiny"])
+def test_profile_table_is_the_one_drone_computation(name):
+    s = presets.get(name)
+    n = s.grid_size
+    for x in range(n):
+        for y in range(n):
+            for a in range(10):
+                got = step_profile(s, np.array([x, y]), a)
+                assert got == _one(s, [x, y], a), (name, x, y, a)
+                assert all(type(v) is float for v in got)
