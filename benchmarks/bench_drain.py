@@ -2,6 +2,8 @@
 
     heavy .venv/bin/python benchmarks/bench_drain.py --out docs/energy_drain.jsonl
 
+(`modn reproduce drain --out DIR` runs the same sweep and also writes the table and the figure.)
+
 One JSON line per flight (ground.drain_study.fly_drained), then a markdown table per preset.
 The flights run on the manual clock (load-independent: the same numbers on an idle or a busy
 machine); the wall time column is the only load-dependent number.
@@ -12,13 +14,7 @@ import argparse
 import json
 import sys
 
-from ground.drain_study import sweep
-
-#: (preset, battery): the tightest battery the planner's mission allows with the exact model
-#: (mission/presets.py, the -tight presets; grid-5 measured the same way: 110), and 25 % more
-CASES = [("paper-fixed", 102), ("paper-fixed", 128), ("grid-5", 110), ("grid-5", 138),
-         ("grid-8", 124), ("grid-8", 155)]
-DRAINS = (1.0, 1.3, 1.6, 2.0)
+from ground.drain_study import CASES, DRAINS, sweep
 
 
 def table(rows: list[dict]) -> str:

@@ -18,6 +18,15 @@ from .report import mission_steps, reserve_violations
 from .simflight import SimFlight
 
 
+#: (preset, battery): the tightest battery the planner's mission allows with the exact model
+#: (mission/presets.py, the -tight presets; grid-5 measured the same way: 110), and 25 % more
+CASES = (("paper-fixed", 102), ("paper-fixed", 128), ("grid-5", 110), ("grid-5", 138),
+         ("grid-8", 124), ("grid-8", 155))
+DRAINS = (1.0, 1.3, 1.6, 2.0)
+#: `modn reproduce drain --quick`: the tightest batteries at K = 4 and 10, exact model and the worst drain
+QUICK_CASES, QUICK_DRAINS = (("paper-fixed", 102), ("grid-5", 110)), (1.0, 2.0)
+
+
 def fly_drained(s: Scenario, drain: float, reserve: str = "adaptive", seed: int = 0) -> dict:
     """One mission of ``s`` (drawn from ``seed``) with every pack draining ``drain`` x the model."""
     from onboard.loop import AgentConfig

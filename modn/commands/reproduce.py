@@ -15,8 +15,9 @@ def add_arguments(p) -> None:
 
     from modn.commands.study_args import add_study_arguments
 
-    p.add_argument("study", choices=sorted(STUDIES), help="which study: " + "; ".join(
-        f"{k}: {v.title}" for k, v in STUDIES.items()))
+    p.add_argument("study", choices=sorted(STUDIES) + ["drain"], help="which study: " + "; ".join(
+        f"{k}: {v.title}" for k, v in STUDIES.items()) + "; drain: drained packs x battery x preset, nominal vs "
+        "adaptive shield (no training; --quick, --seeds, --out; modn/commands/reproduce_drain.py)")
     p.add_argument("--quick", action="store_true", help="a smoke-sized study: 1 seed, 10 s per run, 100 evaluation missions")
     p.add_argument("--only", action="append", default=None, metavar="VARIANT",
                    help="run only this variant (repeatable), e.g. --only 'psi=10'")
@@ -33,6 +34,10 @@ def run(args) -> int:
 
     from modn.commands.study_args import check_numbers, run_and_report
 
+    if args.study == "drain":  # flights, not trainings (docs/energy.md, "The study")
+        from modn.commands.reproduce_drain import run as run_drain
+
+        return run_drain(args)
     study = STUDIES[args.study]
     seeds = args.seeds if args.seeds is not None else (1 if args.quick else 3)
     budget = args.budget if args.budget is not None else (None if args.steps is not None else (10.0 if args.quick else 120.0))
