@@ -32,6 +32,23 @@ def ned_to_cell(s: Scenario, north, east) -> tuple[np.ndarray, np.ndarray]:
     return x, y
 
 
+def cell_of(s: Scenario, north: float, east: float) -> tuple[int, int]:
+    """``ned_to_cell`` for one position, in plain floats: the simulator and the peer checks ask
+    this for every frame, where numpy's per-call overhead is most of the cost. Same rounding
+    (half to even, as ``np.rint``), same clipping."""
+    n = s.grid_size - 1
+    x = round(east / s.cell_size_m + n)
+    y = round(n - north / s.cell_size_m)
+    return (0 if x < 0 else n if x > n else x), (0 if y < 0 else n if y > n else y)
+
+
+def in_grid(s: Scenario, north: float, east: float) -> bool:
+    """``ned_in_grid`` for one position (default slack), in plain floats."""
+    slack = s.cell_size_m / 2
+    edge = (s.grid_size - 1) * s.cell_size_m
+    return -edge - slack <= east <= slack and -slack <= north <= edge + slack
+
+
 def ned_in_grid(s: Scenario, north, east, slack_m: float | None = None) -> np.ndarray:
     """True where (north, east) lies within the grid's fence (half a cell beyond the edge centres)."""
     slack = s.cell_size_m / 2 if slack_m is None else slack_m

@@ -16,7 +16,7 @@ import math
 from dataclasses import dataclass, field
 
 from mission import Scenario
-from mission.geo import ned_in_grid, ned_to_cell
+from mission.geo import cell_of, in_grid
 
 from wire.ids import CopterMode
 
@@ -77,8 +77,7 @@ class Vehicle:
 
     @property
     def cell(self) -> tuple[int, int]:
-        x, y = ned_to_cell(self.s, self.north, self.east)
-        return int(x), int(y)
+        return cell_of(self.s, self.north, self.east)
 
     @property
     def battery_units(self) -> float:
@@ -152,7 +151,7 @@ class Vehicle:
         """A GUIDED position target; refused outside the fence (as ArduCopter does)."""
         if self.mode != CopterMode.GUIDED or not self.armed or self.landed:
             return False
-        if not bool(ned_in_grid(self.s, north, east)) or not 0 < alt <= self.cfg.fence_alt_max_m:
+        if not in_grid(self.s, north, east) or not 0 < alt <= self.cfg.fence_alt_max_m:
             self.say(mavlink.MAV_SEVERITY_WARNING, "Guided: destination is outside the fence")
             return False
         self.target = (float(north), float(east), float(alt))
@@ -294,7 +293,7 @@ class Vehicle:
         elif not self.landed:
             self.landed_since = now
         airborne = self.airborne
-        out = airborne and not bool(ned_in_grid(s, self.north, self.east))
+        out = airborne and not in_grid(s, self.north, self.east)
         x, y = self.cell
         below = airborne and self.battery_units < s.return_energy_table[x * s.grid_size + y]
         empty = self.battery.left_j <= 0

@@ -40,8 +40,7 @@ class TlogWriter:
         else:
             unix_s = t + (self.offset_s or 0.0)
         usec = int(round(unix_s * 1e6))
-        self._f.write(_STAMP.pack(max(usec, 0)))
-        self._f.write(frame)
+        self._f.write(_STAMP.pack(max(usec, 0)) + frame)  # one buffered write per frame
         self.frames += 1
         self._n += 1
         if self._n >= self.flush_every:
