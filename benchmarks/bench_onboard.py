@@ -23,6 +23,8 @@ The onboard agent itself never imports torch; the bundles are made in a subproce
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import os
 import platform
 import socket
@@ -207,7 +209,8 @@ def bench_autopilot(bundle: Path, decisions: int, rng: np.random.Generator, key:
     link.poll(0.1)
     fleet.poll(0.1)
     agent.epoch, agent.phase, agent.step = 0.0, Phase.MISSION, 0
-    totals, fleet_parse, frames_fleet, cpu = [], [], 0, []
+    totals, fleet_parse, frames_fleet, cpu, commands = [], [], 0, [], []
+    sent_at = _mark_commands(link)
     # the peers fly as drones do, at most one cell per step (a random walk): what the peer checks accept
     walk = rng.integers(-1, 2, size=(decisions, s.n_drones, 2))
     walk[0] = 0
@@ -230,11 +233,13 @@ def bench_autopilot(bundle: Path, decisions: int, rng: np.random.Generator, key:
         vehicle.sock.sendto(data, link.address)
         while not select_ready(link.sock):
             pass
+        sent_at[0] = math.nan
         c0, t0 = time.thread_time(), time.perf_counter()
         link.poll(0.0)          # telemetry in: the own vehicle's datagram
         agent.tick()            # world state, encode, Q, shield, command out (and the fleet publication)
         totals.append(time.perf_counter() - t0)
         cpu.append(time.thread_time() - c0)
+        commands.append(sent_at[0] - t0)  # NaN: this tick sent no command (a short stall waits for telemetry)
         if agent.phase is not Phase.MISSION:
             raise RuntimeError(f"agent left the mission: {agent.reason}")
         vehicle.drain()
@@ -245,20 +250,39 @@ def bench_autopilot(bundle: Path, decisions: int, rng: np.random.Generator, key:
                 break
     tot = np.array(totals) * 1e3
     fp = np.array(fleet_parse) * 1e3
+    cmd = np.array(commands) * 1e3
     for x in (link, fleet):
         x.close()
     for x in (sink, radio_fleet, vehicle.sock):
         x.close()
     return {"scenario": s.name, "drones": s.n_drones, "frames": data.count(b"\xfd"), "fleet_frames": frames_fleet,
             "p50": float(np.median(tot)), "p90": float(np.percentile(tot, 90)), "p99": float(np.percentile(tot, 99)),
-            "max": float(tot.max()), "fleet_p50": float(np.median(fp)), "decisions": decisions,
-            "refused": {k: int(v) for k, v in fleet.stats.items() if k in REFUSAL_COUNTERS}, **_cpu(cpu)}
+            "max": float(tot.max()), "fleet_p50": float(np.median(fp)), "fleet_p99": float(np.percentile(fp, 99)),
+            "command_p50": float(np.nanmedian(cmd)), "command_p99": float(np.nanpercentile(cmd, 99)),
+            "no_command": int(np.isnan(cmd).sum()), "decisions": decisions,
+            "refused": {k: int(v) for k, v in fleet.stats.items() if k in REFUSAL_COUNTERS}, **_cpu(cpu),
+            "samples": {"wall": tot.tolist(), "cpu": (np.array(cpu) * 1e3).tolist(), "command": cmd.tolist()}}
 
 
 #: the fleet link's counters of refused frames and claims the benchmark reports
 REFUSAL_COUNTERS = ("unsigned", "bad_signature", "replayed", "implausible_move", "implausible_total", "seq_jump",
                     "strikes", "two_sources", "duplicate", "battery_rose", "implausible_drain", "stale_values",
                     "quarantines")
+
+
+def _mark_commands(link) -> list:
+    """[the instant the last position target left]: the decision's "command out", inside the tick
+    (after it the tick still reports ACTION and RESERVE and commits the state)."""
+    at = [math.nan]
+    send = link.position_target
+
+    def position_target(*args):
+        sent = send(*args)
+        at[0] = time.perf_counter()
+        return sent
+
+    link.position_target = position_target
+    return at
 
 
 def _own_frames(s, vehicle, t_s, cell, hj) -> bytes:
@@ -344,7 +368,18 @@ def main() -> int:
     ap.add_argument("--out", default=None, help="write the Markdown table to this file")
     ap.add_argument("--signing", action="store_true",
                     help="only autopilot+fleet, unsigned and signed side by side (docs/security.md)")
+    ap.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), choices=SCENARIOS, help="(default: all three)")
+    ap.add_argument("--bundles", default=None, help="--signing: a folder of bundles made before (one per scenario)")
+    ap.add_argument("--json", default=None, help="--signing: also write the runs' numbers to this JSON file")
+    ap.add_argument("--against", default=None, metavar="TREE",
+                    help="--signing, before/after: this script run on the modn source tree TREE (e.g. an earlier "
+                         "commit's `git archive`) and on this one, alternately, in one run")
+    ap.add_argument("--rounds", type=int, default=2, help="--against: rounds of alternating runs (default: 2)")
     args = ap.parse_args()
+    if args.against:
+        from bench_latency_sides import against_main  # noqa: PLC0415 - only this mode needs it
+
+        return against_main(args, Path(__file__).resolve())
     if args.signing:
         return _signing_main(args)
     rng = np.random.default_rng(0)
@@ -375,12 +410,14 @@ def _signing_main(args) -> int:
     key = hashlib.sha256(b"bench key").digest()
     rng = np.random.default_rng(0)
     with tempfile.TemporaryDirectory() as tmp:
-        bundles = make_bundles(Path(tmp))
+        bundles = ({n: Path(args.bundles) / n for n in args.scenarios} if args.bundles else make_bundles(Path(tmp)))
         pairs = []
-        for n in SCENARIOS:  # unsigned and signed interleaved per scenario, so they share the machine's load
+        for n in args.scenarios:  # unsigned and signed interleaved per scenario, so they share the machine's load
             pairs.append((bench_autopilot(bundles[n], args.decisions, rng),
                           bench_autopilot(bundles[n], args.decisions, rng, key=key)))
     load = os.getloadavg()
+    if args.json:
+        Path(args.json).write_text(json.dumps([{"unsigned": u, "signed": g} for u, g in pairs]))
     text = "\n".join([signed_side_by_side(pairs), "",
                       f"{args.decisions} decisions per run; load average {load[0]:.1f} on {os.cpu_count()} cores "
                       f"just after measuring; Python {platform.python_version()}."])

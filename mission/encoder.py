@@ -186,6 +186,25 @@ def obs_bounds(s: Scenario) -> tuple[np.ndarray, np.ndarray]:
     return low, high
 
 
+@lru_cache(maxsize=64)
+def _scales(s: Scenario) -> tuple[np.ndarray, int]:
+    """The 'scaled' encoding of one state without reach as one multiply: each column's scale (the
+    very float64 factors the segment-by-segment code multiplies with) and where the batteries start."""
+    inv_span, k, kt = 1.0 / (s.grid_size - 1), s.n_drones, s.n_tasks
+    parts = [(2 * kt, inv_span), (2 * k, inv_span), (k, 1.0 / (N_ACTIONS - 1)), (kt, 1.0 / s.max_task_length),
+             (k, 1.0 / s.battery)]
+    scale = np.concatenate([np.full(n, f) for n, f in parts])
+    scale.setflags(write=False)
+    return scale, len(scale) - k
+
+
+def _plain(task_xy, drone_xy, last_action, remaining, battery) -> bool:
+    """Whether one state's arrays are integer cells, actions and lengths and float64 batteries: then
+    the one-multiply encoding gives the segment-by-segment one's float32 values exactly."""
+    ints = all(isinstance(a, np.ndarray) and a.dtype.kind in "iu" for a in (task_xy, drone_xy, last_action, remaining))
+    return ints and isinstance(battery, np.ndarray) and battery.dtype == np.float64
+
+
 def encode(s: Scenario, task_xy: np.ndarray, drone_xy: np.ndarray, last_action: np.ndarray,
            remaining: np.ndarray, battery: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """Encode states with any leading batch shape (...):
@@ -194,6 +213,14 @@ def encode(s: Scenario, task_xy: np.ndarray, drone_xy: np.ndarray, last_action: 
     remaining (..., n_tasks), battery (..., n_drones)  ->  float32 (..., obs_size).
     """
     batch = np.shape(remaining)[:-1]
+    if not batch and out is None and s.action_encoding == "scaled" and not s.reach_features and _plain(
+            task_xy, drone_xy, last_action, remaining, battery):
+        # one state of integer cells and float64 batteries (the onboard decision): every value times
+        # its segment's scale in one multiply, the batteries clipped in place: 5 numpy calls, not 13
+        scale, lo = _scales(s)
+        x = np.concatenate((np.ravel(task_xy), np.ravel(drone_xy), last_action, remaining, battery)) * scale
+        np.minimum(np.maximum(x[lo:], -1.0, out=x[lo:]), 1.0, out=x[lo:])  # np.clip(..., -1, 1)
+        return x.astype(np.float32)
     if not batch and out is None and s.action_encoding == "scaled":
         # one state (the onboard decision): one concatenate instead of five slice writes, ~2x faster
         inv_span = 1.0 / (s.grid_size - 1)

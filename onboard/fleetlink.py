@@ -31,10 +31,11 @@ from mission import Action, Scenario
 from wire.fleetnet import DONE_HZ, encode_done, task_of
 from wire.framing import FrameReader, StreamReader
 from wire.ids import COMPANION_COMPONENT, sysid_of
+from wire.packing import pack_frame, plan
 from wire.signing import SIGNED_FLAG, carries_key, load_key, sign_outgoing
 from wire.taskboard import message_name
 
-from .link import Link
+from .link import COMPANION_HEARTBEAT, Link
 from .peer_check import NEWS, SAME, PeerCheck
 from .transport import drain, open_transport
 
@@ -44,6 +45,8 @@ SILENT_S = 3.0
 SAME_AS_AUTOPILOT = object()
 #: steps of capture without a unit after which our own vehicle shows a task has none left
 EXHAUST_STEPS = 2.5
+#: BATTERY_STATUS cell voltages a relayed report leaves unknown (UINT16_MAX) / unset
+UNKNOWN_CELLS, NO_CELLS_EXT = (65535,) * 10, (0,) * 4
 
 
 class MissionBoard:
@@ -314,6 +317,15 @@ class FleetLink:
     def _send(self, msg, now: float) -> None:
         buf = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
+        self._emit(buf, f"tx_{msg.get_type().lower()}", now)
+
+    def _send_fields(self, cls, fields, now: float) -> None:
+        """:meth:`_send` of ``cls(*fields)``, packed by wire/packing.py (same bytes, fewer objects)."""
+        buf = pack_frame(self.mav, cls, fields)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        self._emit(buf, plan(cls).counter, now)
+
+    def _emit(self, buf: bytes, counter: str, now: float) -> None:
         try:
             self.sock.sendto(buf)
         except OSError:
@@ -321,7 +333,7 @@ class FleetLink:
             return
         if self.tlog is not None:
             self.tlog.write(buf, now)
-        self.stats[f"tx_{msg.get_type().lower()}"] += 1
+        self.stats[counter] += 1
 
     def tick(self, now: float) -> str | None:
         """Share what is new of the own drone; returns a line for the operator when the fleet
@@ -332,17 +344,16 @@ class FleetLink:
             self.progress.update(own.image_count, own.image_ms / 1000.0, self.board, self.drone)
         if now >= self._next_beat:
             self._next_beat = now + 1.0
-            self._send(self.mav.heartbeat_encode(mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID,
-                                                 0, 0, mavlink2.MAV_STATE_ACTIVE), now)
+            self._send_fields(mavlink2.MAVLink_heartbeat_message, COMPANION_HEARTBEAT, now)
         if own.position_at is not None and own.position_ms != self._sent_position_ms:
             self._sent_position_ms = own.position_ms
-            self._send(self.mav.local_position_ned_encode(own.position_ms & 0xFFFFFFFF, own.north, own.east, own.down,
-                                                          0, 0, 0), now)
+            self._send_fields(mavlink2.MAVLink_local_position_ned_message,
+                              (own.position_ms & 0xFFFFFFFF, own.north, own.east, own.down, 0, 0, 0), now)
         if own.battery_at is not None and own.battery_at != self._sent_battery_at:
             self._sent_battery_at = own.battery_at
-            self._send(mavlink2.MAVLink_battery_status_message(
-                0, mavlink2.MAV_BATTERY_FUNCTION_ALL, mavlink2.MAV_BATTERY_TYPE_LIPO, 32767, [65535] * 10, -1, -1,
-                own.energy_consumed_hj, own.battery_remaining_pct, 0, 0, [0] * 4, 0, 0), now)
+            self._send_fields(mavlink2.MAVLink_battery_status_message, (
+                0, mavlink2.MAV_BATTERY_FUNCTION_ALL, mavlink2.MAV_BATTERY_TYPE_LIPO, 32767, UNKNOWN_CELLS, -1, -1,
+                own.energy_consumed_hj, own.battery_remaining_pct, 0, 0, NO_CELLS_EXT, 0, 0), now)
         totals = row.tolist()
         # a change goes out at once (only the tasks that changed); once a second the nonzero totals
         # again, so a lost one is repaired: a zero total is every peer's default, and a drone works

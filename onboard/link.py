@@ -24,6 +24,7 @@ from mission.errors import InputError
 from wire.address import Kind, parse_address
 from wire.framing import FrameReader, StreamReader
 from wire.ids import COMPANION_COMPONENT, MAX_VEHICLES, POSITION_ONLY_MASK, VEHICLE_COMPONENT, sysid_of
+from wire.packing import pack_frame, plan
 from wire.signing import carries_key, load_key, sign_outgoing
 from wire.sockets import udp_socket
 from wire.taskboard import TaskBoard, message_name
@@ -31,6 +32,12 @@ from wire.taskboard import TaskBoard, message_name
 from .clock import SimClock
 from .transport import drain, open_transport
 from .one_brain import OneBrain
+
+
+NAMED_VALUE_FLOAT = mavlink2.MAVLink_named_value_float_message
+#: the companion's HEARTBEAT fields (type, autopilot, base mode, custom mode, state, MAVLink version 3)
+COMPANION_HEARTBEAT = (mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0,
+                       mavlink2.MAV_STATE_ACTIVE, 3)
 
 
 def parse_url(url: str) -> tuple[str, int]:
@@ -225,6 +232,19 @@ class Link:
             return False
         buf = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
+        return self._out(buf, f"tx_{msg.get_type().lower()}", at)
+
+    def send_fields(self, cls, fields, at: float | None = None) -> bool:
+        """:meth:`send` of ``cls(*fields)``, packed by wire/packing.py (the same bytes, without
+        pymavlink's per-frame objects): the sends of every decision."""
+        if self.peer is None:
+            self.stats["tx_no_peer"] += 1
+            return False
+        buf = pack_frame(self.mav, cls, fields)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return self._out(buf, plan(cls).counter, at)
+
+    def _out(self, buf: bytes, counter: str, at: float | None) -> bool:
         try:
             self.sock.sendto(buf, self.peer)
         except OSError:  # BlockingIOError included: a full serial or TCP buffer drops, as a radio does
@@ -232,7 +252,7 @@ class Link:
             return False
         if self.tlog is not None and not carries_key(buf):
             self.tlog.write(buf, self.clock.now() if at is None else at)
-        self.stats[f"tx_{msg.get_type().lower()}"] += 1
+        self.stats[counter] += 1
         return True
 
     def statustext(self, severity: int, text: str) -> bool:
@@ -242,20 +262,18 @@ class Link:
     def named_float(self, name: str, value: float, at: float) -> bool:
         """NAMED_VALUE_FLOAT stamped with the decision's simulated time ``at`` (the tlog too: replay
         takes the decision's instant from it)."""
-        return self.send(self.mav.named_value_float_encode(int(at * 1000) & 0xFFFFFFFF, name.encode(), float(value)),
-                         at=at)
+        return self.send_fields(NAMED_VALUE_FLOAT, (int(at * 1000) & 0xFFFFFFFF, name.encode(), float(value)), at=at)
 
     def ping(self) -> bool:
         """The one-brain probe (onboard/one_brain.py): a PING our vehicle answers to us alone."""
         time_usec, seq = self.one_brain.next_ping()
-        return self.send(self.mav.ping_encode(time_usec, seq, 0, 0))
+        return self.send_fields(mavlink2.MAVLink_ping_message, (time_usec, seq, 0, 0))
 
     def sim_ms(self) -> int:
         return max(0, int(self.clock.now() * 1000)) & 0xFFFFFFFF
 
     def heartbeat(self) -> bool:
-        return self.send(self.mav.heartbeat_encode(
-            mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_ACTIVE))
+        return self.send_fields(mavlink2.MAVLink_heartbeat_message, COMPANION_HEARTBEAT)
 
     def command(self, command: int, *params: float) -> bool:
         p = list(params) + [0.0] * (7 - len(params))
@@ -267,7 +285,7 @@ class Link:
     def position_target(self, north: float, east: float, down: float) -> bool:
         if not all(math.isfinite(c) for c in (north, east, down)):
             raise ValueError("position target must be finite")
-        return self.send(self.mav.set_position_target_local_ned_encode(
+        return self.send_fields(mavlink2.MAVLink_set_position_target_local_ned_message, (
             self.sim_ms(), self.sysid, VEHICLE_COMPONENT, mavlink2.MAV_FRAME_LOCAL_NED, POSITION_ONLY_MASK,
             north, east, down, 0, 0, 0, 0, 0, 0, 0, 0))
 

@@ -142,6 +142,8 @@ class ReserveEstimator:
         self.overrun = 0.0                # steps lost between decisions (intervals beyond one step)
         self.max_overrun = 0.0
         self.ratio, self.late, self.extra = PRIOR_RATIO, float(late_share_exact(scenario, 0)), 0.0
+        # the bound's constants (properties of the scenario, computed on every read)
+        self._budget, self._q0, self._min_move = error_budget(s), PRIOR_STEPS * s.p_hover, min_move_energy(s)
 
     def predicted_by(self, t_b: float, now: float) -> float:
         """Q: the model energy surely drawn by ``t_b`` since the first decision (units)."""
@@ -172,9 +174,13 @@ class ReserveEstimator:
             return self.ratio, self.late, self.extra
         q = self.predicted_by(t - age, t)
         d = (s.battery - battery) - self.used0
-        self.ratio = float(ratio_bound(s, d, q))
+        if math.isfinite(d) and math.isfinite(q):  # ratio_bound's operations on plain floats (numpy per call costs more)
+            q = max(q, 0.0)
+            self.ratio = max(1.0, (d + self._budget + PRIOR_RATIO * max(self._q0 - q, 0.0)) / max(q, self._q0))
+        else:
+            self.ratio = float(ratio_bound(s, d, q))
         rate = (self.overrun + PRIOR_LATE_STEPS) / (self.steps + PRIOR_LATE_N)
-        self.late = float(late_share(s, rate))
+        self.late = rate * s.p_hover / self._min_move  # late_share of one value
         self.extra = min(self.max_overrun, 2.0)
         return self.ratio, self.late, self.extra
 

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mission import Action, Scenario
-from mission.geo import ned_in_grid, ned_to_cell
+from mission.geo import cell_of, in_grid, ned_to_cell
 from mission.grid import MOVE_FOR
 
 from .link import Link
@@ -31,6 +31,19 @@ from .reserve import ReserveEstimator
 #: ages are compared with this much slack, so a replay from a tlog (its microsecond stamps,
 #: ground/replay.py) judges an age that sits exactly on a limit as the flight did
 AGE_TOLERANCE_S = 1e-5
+
+
+_MOVE_FOR = MOVE_FOR.tolist()
+
+
+def _cell(s: Scenario, north: float, east: float) -> tuple[int, int]:
+    """``ned_to_cell`` of one position: in plain floats, or (a value no check lets through: NaN,
+    infinity) the array function itself, whatever it makes of it."""
+    try:
+        return cell_of(s, north, east)
+    except (ValueError, OverflowError):
+        x, y = ned_to_cell(s, north, east)
+        return int(x), int(y)
 
 
 class BundleMismatch(Exception):
@@ -78,12 +91,13 @@ class WorldModel:
         self.s, self.drone, self.peers_may_age = scenario, drone, peers_may_age
         self.stale_position_s, self.stale_battery_s = float(stale_position_s), float(stale_battery_s)
         K = scenario.n_drones
-        self._prev_pos: np.ndarray | None = None
+        self._prev_cells: list | None = None  # the cells of the last decision taken on a fit state
         self._prev_remaining: np.ndarray | None = None
         self._own_last = int(Action.HOVER)
         self.last_action = np.full(K, int(Action.HOVER), np.int64)
         self.reserve = ReserveEstimator(scenario)
         self._own_battery_age = math.inf
+        self._jpu = scenario.joules_per_unit  # a computed property of the scenario: read once
         self._tasks_key: tuple | None = None
         self._tasks: tuple[np.ndarray, np.ndarray] | None = None
         self._vehicles: tuple[object, list] | None = None  # (the link's table, its K rows in drone order)
@@ -119,7 +133,12 @@ class WorldModel:
         return self.s.battery - energy_consumed_hj * 100.0 / self.s.joules_per_unit
 
     def observe(self, link: Link, now: float) -> WorldState:
-        """The state at simulated time ``now``; ``problem`` names why it is unfit, if it is."""
+        """The state at simulated time ``now``; ``problem`` names why it is unfit, if it is.
+
+        In plain floats, one pass over the fleet: at K = 26 a few dozen numpy calls on 26-element
+        arrays cost more than the arithmetic (docs/security.md, "Latency"). Every value is the
+        one the array version computed (mission.geo.cell_of / in_grid are ned_to_cell /
+        ned_in_grid for one position; tests/onboard/test_latency_world.py compares the two)."""
         s, K = self.s, self.s.n_drones
         problem = None
         try:
@@ -128,57 +147,59 @@ class WorldModel:
             task_xy, remaining, problem = np.zeros((s.n_tasks, 2), np.int64), np.ones(s.n_tasks, np.int64), str(exc)
         if self._vehicles is None or self._vehicles[0] is not link.vehicles:
             self._vehicles = (link.vehicles, [link.vehicles[k + 1] for k in range(K)])
-        inf = math.inf
-        # one pass over the fleet's rows, one array: (K, 5) position age, battery age, north, east, energy
-        rows = np.array([(inf if v.position_at is None else now - v.position_at,
-                          inf if v.battery_at is None else now - v.battery_at, v.north, v.east, v.energy_consumed_hj)
-                         for v in self._vehicles[1]], float).reshape(K, 5)
-        p_age, b_age, north, east = rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3]
-        heard = np.isfinite(p_age) & np.isfinite(b_age)
-        north, east = np.where(heard, north, 0.0), np.where(heard, east, 0.0)
-        ages = np.maximum(p_age, b_age)
-        x, y = ned_to_cell(s, north, east)  # one vectorised call for the whole fleet
-        pos = np.stack([x, y], axis=-1).astype(np.int64)
-        battery = s.battery - rows[:, 4] * 100.0 / self.s.joules_per_unit
+        inf, finite, full, jpu = math.inf, math.isfinite, s.battery, self._jpu
+        cells, battery, ages, rows = [], [], [], []
+        for v in self._vehicles[1]:
+            p_age = inf if v.position_at is None else now - v.position_at
+            b_age = inf if v.battery_at is None else now - v.battery_at
+            heard = finite(p_age) and finite(b_age)
+            north, east = (v.north, v.east) if heard else (0.0, 0.0)
+            cells.append(_cell(s, north, east))
+            battery.append(full - v.energy_consumed_hj * 100.0 / jpu)
+            ages.append(p_age if p_age >= b_age else b_age)
+            rows.append((heard, p_age, b_age, north, east))
         if problem is None:
-            problem = self._problem(heard, p_age, b_age, ned_in_grid(s, north, east))
-        last = self._infer_last(pos, task_xy, remaining) if problem is None else self.last_action.copy()
+            problem = self._problem(rows)
+        pos = np.array(cells, np.int64).reshape(K, 2)
+        last = self._infer_last(cells, task_xy, remaining) if problem is None else self.last_action.copy()
         k = self.drone
-        self._own_battery_age = float(b_age[k])
-        ratio, late, extra = self.reserve.bound(now, float(battery[k]), float(b_age[k]))
-        return WorldState(now, task_xy, remaining, pos, battery, last, ages, problem, ratio, late, extra)
+        self._own_battery_age = rows[k][2]
+        ratio, late, extra = self.reserve.bound(now, battery[k], rows[k][2])
+        return WorldState(now, task_xy, remaining, pos, np.array(battery, float), last, np.array(ages, float),
+                          problem, ratio, late, extra)
 
-    def _problem(self, heard, p_age, b_age, inside) -> str | None:
-        for k in range(self.s.n_drones):
-            if not heard[k]:
+    def _problem(self, rows) -> str | None:
+        s = self.s
+        for k, (heard, p_age, b_age, north, east) in enumerate(rows):
+            if not heard:
                 return f"drone {k}: no telemetry yet"
-            if not inside[k]:
+            if not in_grid(s, north, east):
                 return f"drone {k}: position outside the grid"
             if self.peers_may_age and k != self.drone:
                 continue
-            if p_age[k] > self.stale_position_s + AGE_TOLERANCE_S:
-                return f"drone {k}: position {p_age[k]:.2f} s old"
-            if b_age[k] > self.stale_battery_s + AGE_TOLERANCE_S:
-                return f"drone {k}: battery {b_age[k]:.2f} s old"
+            if p_age > self.stale_position_s + AGE_TOLERANCE_S:
+                return f"drone {k}: position {p_age:.2f} s old"
+            if b_age > self.stale_battery_s + AGE_TOLERANCE_S:
+                return f"drone {k}: battery {b_age:.2f} s old"
         return None
 
-    def _infer_last(self, pos: np.ndarray, task_xy: np.ndarray, remaining: np.ndarray) -> np.ndarray:
-        if self._prev_pos is None:
+    def _infer_last(self, cells: list, task_xy: np.ndarray, remaining: np.ndarray) -> np.ndarray:
+        if self._prev_cells is None:
             return self.last_action.copy()  # the first decision: everyone's last action is HOVER, as at reset
-        d = np.clip(pos - self._prev_pos, -1, 1)
-        last = MOVE_FOR[d[:, 0] + 1, d[:, 1] + 1].copy()
+        last = [_MOVE_FOR[max(-1, min(1, x - px)) + 1][max(-1, min(1, y - py)) + 1]
+                for (x, y), (px, py) in zip(cells, self._prev_cells)]
         fell = remaining < self._prev_remaining
         if fell.any():  # most steps no task progressed: nothing to look for
             # a drone that stayed on a task cell whose remaining units fell has executed there
-            on_fallen = ((pos[:, None, :] == task_xy[None, :, :]).all(axis=-1) & fell).any(axis=1)  # (K,)
-            last[(last == Action.HOVER) & on_fallen] = int(Action.EXECUTE)
+            fallen = {tuple(c) for c in task_xy[fell].tolist()}
+            last = [int(Action.EXECUTE) if a == Action.HOVER and tuple(c) in fallen else a for a, c in zip(last, cells)]
         last[self.drone] = self._own_last
-        return last
+        return np.array(last, np.int64)
 
     def commit(self, state: WorldState, executed: int) -> None:
         """Remember the state a decision was taken on and what the own drone executed."""
         if state.ok:
-            self._prev_pos, self._prev_remaining = state.pos.copy(), state.remaining.copy()
+            self._prev_cells, self._prev_remaining = [tuple(c) for c in state.pos.tolist()], state.remaining.copy()
             self.last_action = state.last_action.copy()
         self._own_last = int(executed)
         self.last_action[self.drone] = int(executed)

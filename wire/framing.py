@@ -13,11 +13,14 @@ pymavlink still does the decoding and the CRC (``MAVLink.decode``, with CRC_EXTR
 """
 from __future__ import annotations
 
+import struct
 from collections import Counter
-from typing import NamedTuple
+from operator import itemgetter
+from typing import Callable, NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from .packing import crc16
 from .signing import SIGNATURE_LEN, SignatureChecker, Verdict
 
 MAGIC_V2, MAGIC_V1 = mavlink.PROTOCOL_MARKER_V2, mavlink.PROTOCOL_MARKER_V1
@@ -34,6 +37,76 @@ DROP_REASONS = ("garbage_bytes", "truncated", "bad_crc", "mavlink1", "unknown_ms
 #: for 26 drones; 1024 (about 1 MB) leaves room for bursts and duplicates
 DECODE_CACHE_FRAMES = 1024
 _DECODED: dict[bytes, object] = {}
+
+
+class DecodePlan(NamedTuple):
+    """How pymavlink's ``MAVLink.decode`` turns one message type's payload into its message,
+    worked out once per type instead of once per frame."""
+
+    cls: type
+    unpack: Callable       # the type's struct unpack of a payload of exactly ``size`` bytes
+    size: int
+    crc_extra: bytes
+    fields: Callable       # the unpacked tuple -> the constructor's arguments (wire order -> field order)
+    strings: tuple         # the arguments that are bytes, which decode strips of trailing NULs
+
+
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")
+_PLANS: dict[int, DecodePlan | None] = {}
+
+
+def _decode_plan(msgid: int) -> DecodePlan | None:
+    cls = mavlink.mavlink_map.get(msgid)
+    if cls is None:
+        return None
+    orders, lengths = list(cls.orders), list(cls.lengths)
+    if sum(lengths) == len(lengths):  # no arrays: a permutation of the unpacked values
+        pick = itemgetter(*orders) if len(orders) > 1 else (lambda t, i=orders[0]: (t[i],))
+    else:
+        spans = [(sum(lengths[:o]), lengths[o]) for o in orders]
+
+        def pick(t, spans=spans):
+            return [t[tip] if n == 1 or isinstance(t[tip], bytes) else list(t[tip:tip + n]) for tip, n in spans]
+    size = cls.unpacker.size
+    zero = list(pick(cls.unpacker.unpack(bytes(size))))
+    strings = tuple(i for i, v in enumerate(zero) if isinstance(v, bytes))
+    return DecodePlan(cls, cls.unpacker.unpack, size, bytes((cls.crc_extra,)), pick, strings)
+
+
+def decode(decoder, raw: bytearray):
+    """``decoder.decode(raw)`` (pymavlink), the same message with the same attributes, from a
+    per-type plan: a decode is most of what a received frame costs (~20 us in pymavlink's
+    generic code, ~5 us here). MAVLink 1, unknown ids and a decoder that checks signatures
+    itself go to pymavlink; tests/onboard/test_latency_decode.py compares the two on every type."""
+    if raw[0] != MAGIC_V2 or decoder.signing.secret_key is not None or len(raw) < HEADER_LEN_V2 + CRC_LEN:
+        return decoder.decode(raw)
+    _, mlen, incompat, compat, seq, src, comp, low, high = _HEADER_V2.unpack_from(raw)
+    msgid = low | high << 16
+    plan = _PLANS.get(msgid, False)
+    if plan is False:
+        plan = _PLANS[msgid] = _decode_plan(msgid)
+    signature = SIGNATURE_LEN if incompat & mavlink.MAVLINK_IFLAG_SIGNED else 0
+    if plan is None or mlen != len(raw) - (HEADER_LEN_V2 + CRC_LEN + signature):
+        return decoder.decode(raw)  # pymavlink's own answer: MAVLink_unknown, or its length error
+    end = HEADER_LEN_V2 + mlen
+    crc = raw[end] | raw[end + 1] << 8
+    if crc != crc16(bytes(raw[1:end]) + plan.crc_extra) and not mavlink.MAVLINK_IGNORE_CRC:
+        raise mavlink.MAVError(f"invalid MAVLink CRC in msgID {msgid}")
+    if signature:
+        decoder.signing.sig_count += 1
+    payload = bytes(raw[HEADER_LEN_V2:end])
+    if mlen < plan.size:
+        payload += bytes(plan.size - mlen)  # MAVLink 2 truncated the trailing zeros
+    args = list(plan.fields(plan.unpack(payload[:plan.size])))
+    for i in plan.strings:
+        args[i] = args[i].rstrip(b"\x00")
+    m = plan.cls(*args)
+    m._signed = False
+    m._msgbuf = raw
+    m._payload = raw[6:end]  # sic: pymavlink slices the payload from byte 6 for MAVLink 2 too
+    m._crc = crc
+    m._header = mavlink.MAVLink_header(msgid, incompat, compat, mlen, seq, src, comp)
+    return m
 
 
 class Frame(NamedTuple):  # a tuple: one is made per frame on the hot path
@@ -130,7 +203,7 @@ class FrameReader:
         key = bytes(raw)
         msg = _DECODED.get(key)
         if msg is None:
-            msg = self._decoder.decode(raw)
+            msg = decode(self._decoder, raw)
             if len(_DECODED) >= DECODE_CACHE_FRAMES:
                 _DECODED.pop(next(iter(_DECODED)))  # the oldest entry: dicts keep insertion order
             _DECODED[key] = msg

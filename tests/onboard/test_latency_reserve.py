@@ -35,3 +35,26 @@ def test_profile_table_is_the_one_drone_computation(name):
                 got = step_profile(s, np.array([x, y]), a)
                 assert got == _one(s, [x, y], a), (name, x, y, a)
                 assert all(type(v) is float for v in got)
+
+
+@pytest.mark.parametrize("name", ["paper-fixed", "grid-8"])
+def test_bound_in_plain_floats_is_the_array_bound(name):
+    """ReserveEstimator.bound computes ratio_bound and late_share on plain floats: the same numbers."""
+    from onboard.reserve import PRIOR_LATE_N, PRIOR_LATE_STEPS, ReserveEstimator, late_share, ratio_bound
+
+    s = presets.get(name)
+    rng = np.random.default_rng(2)
+    est = ReserveEstimator(s)
+    t, used = 0.0, 0.0
+    for i in range(300):
+        t += s.step_seconds * float(rng.choice([1.0, 1.0, 1.3, 2.2]))
+        used += float(rng.uniform(0, 2.5 * s.p_forward)) if i % 7 else 0.0
+        age = float(rng.choice([0.0, 0.2, 1.1]))
+        battery = s.battery - used + (float(rng.normal()) if i % 5 else 0.0)
+        ratio, late, extra = est.bound(t, battery, age)
+        if est.t0 is not None:
+            q = est.predicted_by(t - age, t)
+            assert ratio == float(ratio_bound(s, (s.battery - battery) - est.used0, q)), i
+            rate = (est.overrun + PRIOR_LATE_STEPS) / (est.steps + PRIOR_LATE_N)
+            assert late == float(late_share(s, rate)), i
+        est.commit(t, rng.integers(0, s.grid_size, size=2), int(rng.integers(0, 10)), battery, age)
