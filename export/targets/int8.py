@@ -152,10 +152,38 @@ def _check_sum_range(n_in: int, bias: np.ndarray, i: int) -> None:
 ROUNDINGS = ("gptq", "nearest")
 
 
+def weight_scales(w64: np.ndarray, x: np.ndarray, how: str = "max") -> np.ndarray:
+    """(in, out) weights, (n, in) the layer's calibration inputs -> (out,) scales. "max": the
+    largest |w| of the channel maps to 127; "mse": the clipped scale (0.6-1.0 of max) with the
+    least output error x (w - q) on the calibration inputs (kept as an option: on trained
+    paper-fixed bundles it loses 0.1-0.2 points of agreement against "max", docs/embedded.md)."""
+    s_max = np.abs(w64).max(axis=0) / W_MAX
+    s_max = np.where(s_max > 0, s_max, 1.0)
+    if how == "max":
+        return s_max
+    h = x.T @ x / max(1, len(x))
+    best, best_err = s_max.copy(), np.full(len(s_max), np.inf)
+    for r in np.linspace(0.6, 1.0, 41):
+        e = w64 - np.clip(np.round(w64 / (s_max * r)), -W_MAX, W_MAX) * (s_max * r)
+        err = np.einsum("io,ij,jo->o", e, h, e)
+        better = err < best_err
+        best[better], best_err[better] = (s_max * r)[better], err[better]
+    return best
+
+
+def activation_max(x_f: np.ndarray, percentile: float | None = None) -> float:
+    """The value a hidden layer's int16 output maps to 32767: the calibration maximum, or a
+    percentile of it (saturating above; kept as an option: 99.99 % changes agreement by
+    under 0.1 point, 99.9 % loses 0.1-0.15 points on trained paper-fixed bundles)."""
+    return float(x_f.max() if percentile is None else np.percentile(x_f, percentile))
+
+
 def quantise(layers: list[tuple[np.ndarray, np.ndarray]], calib_obs: np.ndarray,
-             inv_in_scale: float | None = None, rounding: str = "gptq") -> list[QuantLayer]:
+             inv_in_scale: float | None = None, rounding: str = "gptq", scales: str = "max",
+             act_percentile: float | None = None) -> list[QuantLayer]:
     """``layers`` [(w (in, out), b (out,)) float32] and calibration inputs (n, in) -> quantised layers.
-    ``inv_in_scale`` fixes the first layer's input scale (shared by the drones of one build)."""
+    ``inv_in_scale`` fixes the first layer's input scale (shared by the drones of one build);
+    ``scales`` and ``act_percentile``: weight_scales and activation_max."""
     _check_accumulator(layers)
     x_f = np.asarray(calib_obs, np.float64)                      # the float network's activations
     inv = float(np.float32(inv_in_scale if inv_in_scale is not None else input_inv_scale(calib_obs)))
@@ -164,8 +192,7 @@ def quantise(layers: list[tuple[np.ndarray, np.ndarray]], calib_obs: np.ndarray,
     out = []
     for i, (w, b) in enumerate(layers):
         w64, b64 = w.astype(np.float64), b.astype(np.float64)
-        s_w = np.abs(w64).max(axis=0) / W_MAX
-        s_w = np.where(s_w > 0, s_w, 1.0)
+        s_w = weight_scales(w64, x_q * s_in, scales)
         if rounding == "gptq":
             wq = _gptq(w64.T, x_q * s_in, s_w)
         else:
@@ -183,7 +210,7 @@ def quantise(layers: list[tuple[np.ndarray, np.ndarray]], calib_obs: np.ndarray,
         _check_sum_range(w.shape[0], bias, i)
         acc = acc + bias
         x_f = np.maximum(z_f, 0.0)
-        s_next = max(float(x_f.max()), 1e-12) / ACT_MAX
+        s_next = max(activation_max(x_f, act_percentile), 1e-12) / ACT_MAX
         r = s_in * s_w / s_next
         # the device keeps the high word of acc * m + 2^31 (rounded) and shifts it by ``shift``
         # more (floor): shift 0 whenever m keeps >= M_MIN_BITS of precision, so the rounding is exact
