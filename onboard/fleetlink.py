@@ -101,6 +101,7 @@ class OwnProgress:
         self.board = board
         self.sessions: list[tuple[float, int | None]] = []  # (start, task or None = not capturing)
         self.session_units = 0  # units credited to the current capture
+        self.unit_at = -math.inf  # when the last unit of the current capture was counted (stamp, s)
         self.counted = 0
         self.unattributed = 0
 
@@ -110,11 +111,12 @@ class OwnProgress:
             self.sessions.append((now, task))
             del self.sessions[:-64]
             self.session_units = 0
-        elif task is not None and self.board is not None and self.session_units == 0 \
-                and now - self.sessions[-1][0] >= self.exhaust_s:
-            # capturing for steps and the payload counted nothing: the task has no units left (a
-            # vehicle completes one per step of capture while any remain, docs/mavlink.md), which
-            # is our own knowledge of work a peer did that we did not hear of or did not trust
+        elif task is not None and self.board is not None \
+                and now - max(self.sessions[-1][0], self.unit_at) >= self.exhaust_s:
+            # capturing for steps and the payload counted nothing since the capture began or
+            # since its last unit: the task has no units left (a vehicle completes one per step
+            # of capture while any remain, docs/mavlink.md), which is our own knowledge of work a
+            # peer did that we did not hear of or did not trust
             self.board.exhaust(task)
 
     def update(self, image_count: int, stamp_s: float, board: "MissionBoard", drone: int) -> bool:
@@ -138,6 +140,7 @@ class OwnProgress:
             return False
         if self.sessions and self.sessions[-1][1] == task:
             self.session_units += rise
+            self.unit_at = max(self.unit_at, stamp_s)
         limit = board.lengths[task]
         return board.credit(drone, task, min(limit, int(board.done[drone, task]) + rise))
 

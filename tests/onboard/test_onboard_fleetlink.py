@@ -157,6 +157,34 @@ def test_own_units_go_to_the_task_being_captured_at_the_vehicle_stamp():
     assert board.remaining == {0: 3, 1: 4, 2: 5, 3: 5}
 
 
+def test_a_capture_that_stops_counting_units_marks_its_task_exhausted():
+    """A peer finished the task and we never heard it (lost frames, a quarantined peer): our own
+    payload then stops counting. Units earlier in the same capture must not hide that: 2.5 steps
+    without a unit and the task shows none left, so the drone moves on instead of capturing at
+    an empty task until its step cap (found by a flood of junk on an unsigned fleet network)."""
+    s = presets.get("paper-fixed")
+    task_xy = np.array([[1, 1], [1, 3], [3, 1], [3, 3]])
+    board = MissionBoard(s, task_xy, np.array([5, 5, 5, 5]))
+    prog = OwnProgress(s, task_xy, board)
+    dt = s.step_seconds
+    prog.update(0, 0.0, board, 0)
+    prog.decided((3, 3), int(Action.EXECUTE), 10.0)
+    assert prog.update(1, 10.0 + 0.9 * dt, board, 0)  # one unit of ours; the peers' four unheard
+    for k in range(1, 3):
+        prog.decided((3, 3), int(Action.EXECUTE), 10.0 + k * dt)
+        assert board.remaining[3] == 4  # still capturing within 2.5 steps of the last unit
+    prog.decided((3, 3), int(Action.EXECUTE), 10.0 + 3.5 * dt)
+    assert board.remaining[3] == 0 and board.remaining[0] == 5
+    # a capture that keeps counting is never called exhausted
+    fresh = MissionBoard(s, task_xy, np.array([5, 5, 5, 5]))
+    prog = OwnProgress(s, task_xy, fresh)
+    prog.update(0, 0.0, fresh, 0)
+    for k in range(5):
+        prog.decided((1, 1), int(Action.EXECUTE), 10.0 + k * dt)
+        prog.update(k + 1, 10.0 + (k + 0.9) * dt, fresh, 0)
+        assert fresh.remaining[0] == 4 - k
+
+
 def test_a_vehicle_that_never_sends_a_heartbeat_is_never_commanded(tmp_path, untrained_bundle):
     from onboard.loop import Agent, Phase
     from onboard.runtime import load_bundle

@@ -213,7 +213,7 @@ def flood(per_second: int = 10_000, sysid: int = 2, seed: int = 0):
         frames = []
         for i in range(int(per_second * att.every_s)):
             if i % 2:
-                frames.append(bytes(rng.getrandbits(8) for _ in range(rng.randint(8, 60))))
+                frames.append(rng.randbytes(rng.randint(8, 60)))
                 continue
             mav.seq = rng.randrange(256)
             kind = rng.randrange(3)
