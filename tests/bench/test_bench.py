@@ -85,7 +85,7 @@ def test_cli_bench_on_a_bundle_writes_json_markdown_and_png(bundle, tmp_path, ca
 
 @pytest.mark.slow
 def test_cli_bench_defaults_to_an_untrained_bundle(capsys):
-    assert main(["bench", "--scenario", "tiny", "--repeats", "50", "--cold-runs", "1"]) == 0
+    assert main(["bench", "--scenario", "tiny", "--repeats", "50", "--cold-runs", "1", "--no-embedded"]) == 0
     text = capsys.readouterr().out
     assert "untrained tiny bundle" in text and "| raspberry-pi-4 |" in text and "| torch |" in text
 
