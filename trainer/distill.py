@@ -1,15 +1,20 @@
-"""A small student network per drone, trained from a teacher's Q-values (docs/embedded.md, "Students").
+"""A small student network per drone, trained from a teacher (docs/embedded.md, "Students").
 
-The teacher is a trained bundle's fleet of Q-networks (64 x 64 at paper-fixed: 6.5 k
-multiply-adds a decision); the student is the same kind of network, smaller (e.g. 16 x 16:
-0.9 k), so that a decision fits a flight controller's Lua budget or a few thousand
-instructions of C. Policy distillation (Rusu et al. 2016) with the data gathered as DAgger
-gathers it (Ross et al. 2011): states visited by random play, the planner and the teacher
-first, then, round after round, the states the student's own greedy policy visits, each
-labelled with the teacher's Q-values. The loss is the squared Q error (the student keeps
-the teacher's values, which the shield and the int8 scales read) plus a cross-entropy on the
-teacher's greedy action (what is flown). The student is judged by the command, on held-out
-missions, against the teacher (trainer/evaluate.py).
+The teacher is a trained bundle's fleet of Q-networks (128 x 128 by default at paper-fixed);
+the student is the same kind of network, smaller (e.g. 16 x 16: 0.9 k multiply-adds), so
+that a decision fits a flight controller's Lua budget or a few thousand instructions of C.
+The data is gathered as DAgger gathers it (Ross et al. 2011): states visited by random play,
+the planner and the teacher first, then, round after round, the states the student's own
+greedy policy visits, each labelled by the teacher.
+
+Two losses (``DistillSettings.loss``):
+* ``imitate`` (default): the cross-entropy of the student's 10 outputs (as logits) against the
+  teacher's greedy action, as the default training learns from the optimum (trainer/imitate.py).
+  Only the argmax is flown, so the student's outputs are scores, not the teacher's values.
+* ``q``: policy distillation (Rusu et al. 2016): the squared Q error, its action-centred part
+  weighted up, plus a cross-entropy on the teacher's soft greedy action. On the trained
+  paper-fixed teacher a 16 x 16 student reached 64 % agreement this way and was refused.
+The student is judged by the command, on held-out missions, against the teacher (trainer/evaluate.py).
 """
 from __future__ import annotations
 
@@ -24,6 +29,9 @@ from mission.errors import InputError
 
 from .qnet import StackedQNet
 
+#: what the student learns: the teacher's greedy action (DAgger imitation) or its Q-values
+LOSSES = ("imitate", "q")
+
 
 @dataclass(frozen=True)
 class DistillSettings:
@@ -36,9 +44,12 @@ class DistillSettings:
     ce_weight: float = 1.0       # the greedy action's cross-entropy beside the squared Q error
     centred_weight: float = 10.0  # the squared error of Q minus its mean over actions
     temperature: float = 0.05    # of the teacher's soft greedy action, in Q units
+    loss: str = "imitate"        # LOSSES: cross-entropy on the teacher's greedy action, or Q regression
     seed: int = 0
 
     def check(self) -> None:
+        if self.loss not in LOSSES:
+            raise InputError(f"--loss must be one of {', '.join(LOSSES)}, got {self.loss!r}")
         if not self.hidden or any(int(h) < 1 or int(h) != h for h in self.hidden):
             raise InputError(f"--hidden must be positive integers, e.g. 16,16; got {','.join(map(str, self.hidden))}")
         for name in ("rounds", "states_per_round", "steps_per_round", "batch"):
@@ -70,6 +81,16 @@ def visited_states(s: Scenario, n: int, rng: np.random.Generator, actor: Stacked
     return np.concatenate(out)[:n].astype(np.float32)
 
 
+def _loss(q: torch.Tensor, t: torch.Tensor, soft: torch.Tensor, cfg: DistillSettings) -> torch.Tensor:
+    """(K, B, 10) student outputs, teacher Q-values and the teacher's soft greedy action -> the loss."""
+    if cfg.loss == "imitate":  # the teacher's greedy action as the class, as trainer.imitate.imitation_loss
+        return torch.nn.functional.cross_entropy(q.reshape(-1, q.shape[-1]), t.argmax(-1).reshape(-1)) * q.shape[0]
+    # the values, and (weighted up) their differences across actions, which are what the argmax reads
+    mse = ((q - t) ** 2).mean() + cfg.centred_weight * (((q - q.mean(-1, keepdim=True)) - (t - t.mean(-1, keepdim=True))) ** 2).mean()
+    ce = -(soft * torch.log_softmax(q / cfg.temperature, dim=-1)).sum(-1).mean()
+    return mse + cfg.ce_weight * ce
+
+
 def _fit(student: StackedQNet, obs: np.ndarray, q_t: np.ndarray, cfg: DistillSettings, gen: torch.Generator) -> float:
     x, y = torch.from_numpy(obs), torch.from_numpy(q_t)        # (n, obs), (K, n, 10)
     soft = torch.softmax(y / cfg.temperature, dim=-1)
@@ -78,11 +99,7 @@ def _fit(student: StackedQNet, obs: np.ndarray, q_t: np.ndarray, cfg: DistillSet
     loss = torch.zeros(())
     for _ in range(cfg.steps_per_round):
         i = torch.randint(0, len(x), (min(cfg.batch, len(x)),), generator=gen)
-        q, t = student(x[i]), y[:, i]
-        # the values, and (weighted up) their differences across actions, which are what the argmax reads
-        mse = ((q - t) ** 2).mean() + cfg.centred_weight * (((q - q.mean(-1, keepdim=True)) - (t - t.mean(-1, keepdim=True))) ** 2).mean()
-        ce = -(soft[:, i] * torch.log_softmax(q / cfg.temperature, dim=-1)).sum(-1).mean()
-        loss = mse + cfg.ce_weight * ce
+        loss = _loss(student(x[i]), y[:, i], soft[:, i], cfg)
         opt.zero_grad()
         loss.backward()
         opt.step()

@@ -1,7 +1,8 @@
 """Distil a bundle's networks into small students, gated on mission quality (docs/embedded.md, "Students").
 
 `modn distill BUNDLE --hidden 16,16 --out STUDENT` trains one student network per drone
-from the teacher's Q-values on visited states (trainer/distill.py), flies teacher and
+from the teacher on visited states (trainer/distill.py: the teacher's greedy action on the
+student's own states, DAgger; or --loss q, its Q-values), flies teacher and
 student greedily on the same held-out missions beside the planner, and writes STUDENT as a
 normal bundle (its manifest names the teacher's weights hash) only if the student's success
 rate is within 1 point and its mean steps within 1 % of the teacher's. A student that misses
@@ -38,6 +39,9 @@ def add_arguments(p) -> None:
     p.add_argument("--missions", type=int, default=500, help="held-out missions of the quality gate (default: 500)")
     p.add_argument("--rounds", type=int, default=4, help="DAgger rounds on the student's own states (default: 4)")
     p.add_argument("--steps", type=int, default=1500, help="Adam steps per round (default: 1500)")
+    p.add_argument("--loss", choices=("imitate", "q"), default="imitate",
+                   help="what the student learns: the teacher's greedy action (cross-entropy, DAgger) or its "
+                        "Q-values (squared error + soft greedy action; default: imitate)")
     p.add_argument("--seed", type=int, default=0, help="seed of the student's data and initial weights (default: 0)")
     p.add_argument("--json", action="store_true", help="print the distillation record as JSON")
 
@@ -79,7 +83,8 @@ def run(args) -> int:
     except (BundleError, ValueError, OSError) as exc:
         raise InputError(f"BUNDLE {args.bundle}: {exc}") from None
     s = Scenario.from_dict(manifest["scenario"])
-    cfg = DistillSettings(hidden=hidden, rounds=args.rounds, steps_per_round=args.steps, seed=args.seed)
+    cfg = DistillSettings(hidden=hidden, rounds=args.rounds, steps_per_round=args.steps, loss=args.loss,
+                          seed=args.seed)
     student, record = distill(s, teacher, cfg, log=lambda m: print(m, file=sys.stderr))
     quality = {"teacher": evaluate_greedy(s, teacher, args.missions), "student": evaluate_greedy(s, student, args.missions),
                "planner": baseline_reports(s, args.missions)["planner"], "missions": args.missions,
