@@ -155,8 +155,8 @@ ROUNDINGS = ("gptq", "nearest")
 def weight_scales(w64: np.ndarray, x: np.ndarray, how: str = "max") -> np.ndarray:
     """(in, out) weights, (n, in) the layer's calibration inputs -> (out,) scales. "max": the
     largest |w| of the channel maps to 127; "mse": the clipped scale (0.6-1.0 of max) with the
-    least output error x (w - q) on the calibration inputs (kept as an option: on trained
-    paper-fixed bundles it loses 0.1-0.2 points of agreement against "max", docs/embedded.md)."""
+    least output error x (w - q) on the calibration inputs (an option only: on six trained
+    paper-fixed bundles its held-out agreement is 0.05-0.3 points below "max", docs/embedded.md)."""
     s_max = np.abs(w64).max(axis=0) / W_MAX
     s_max = np.where(s_max > 0, s_max, 1.0)
     if how == "max":
@@ -173,8 +173,8 @@ def weight_scales(w64: np.ndarray, x: np.ndarray, how: str = "max") -> np.ndarra
 
 def activation_max(x_f: np.ndarray, percentile: float | None = None) -> float:
     """The value a hidden layer's int16 output maps to 32767: the calibration maximum, or a
-    percentile of it (saturating above; kept as an option: 99.99 % changes agreement by
-    under 0.1 point, 99.9 % loses 0.1-0.15 points on trained paper-fixed bundles)."""
+    percentile of it (saturating above; an option only: on six trained paper-fixed bundles
+    99.99 % moves agreement by at most 0.1 point either way, 99.9 % loses up to 0.46 held-out)."""
     return float(x_f.max() if percentile is None else np.percentile(x_f, percentile))
 
 
