@@ -24,6 +24,7 @@ from .packing import crc16
 from .signing import SIGNATURE_LEN, SignatureChecker, Verdict
 
 MAGIC_V2, MAGIC_V1 = mavlink.PROTOCOL_MARKER_V2, mavlink.PROTOCOL_MARKER_V1
+MAGIC_V2_BYTE, MAGIC_V1_BYTE = bytes((MAGIC_V2,)), bytes((MAGIC_V1,))
 HEADER_LEN_V2, HEADER_LEN_V1, CRC_LEN = 10, 6, 2
 #: what ArduPilot's UDP ports put in one datagram at most (several whole frames)
 MAX_DATAGRAM = 1400
@@ -114,6 +115,14 @@ class Frame(NamedTuple):  # a tuple: one is made per frame on the hot path
     raw: bytearray   # the frame's bytes as received (signature included)
 
 
+def _next_magic(data, start: int, end: int) -> int:
+    """Where the next MAGIC_V2 or MAGIC_V1 byte is in ``data[start:end]``, or ``end``."""
+    a, b = data.find(MAGIC_V2_BYTE, start, end), data.find(MAGIC_V1_BYTE, start, end)
+    if a < 0:
+        return end if b < 0 else b
+    return a if b < 0 or a < b else b
+
+
 class FrameReader:
     """Splits datagrams into decoded frames. With ``key``, only frames whose signature
     verifies (and are fresh) come out. ``mavlink1=True`` also accepts MAVLink 1 frames
@@ -133,10 +142,19 @@ class FrameReader:
         """Every good frame of one datagram, in order. ``own_timestamp`` is the receiver's
         signing clock (a new signed stream may start at most one minute behind it)."""
         self.stats["datagrams"] += 1
+        if isinstance(data, memoryview):
+            data = data.tobytes()  # searched with bytes.find below
         out: list[Frame] = []
         i, n = 0, len(data)
         view = memoryview(data)
         while i < n:
+            if data[i] != MAGIC_V2 and data[i] != MAGIC_V1:
+                # junk: on to the next byte that may start a frame, in one search, not one
+                # Python step per byte (a flood of random bytes, docs/security.md); the same count
+                j = _next_magic(data, i + 1, n)
+                self.stats["garbage_bytes"] += j - i
+                i = j
+                continue
             flen = self._frame_length(data, i)
             if flen is None:
                 i += 1  # resynchronise on the next byte
@@ -316,9 +334,10 @@ class StreamReader:
         out: list[Frame] = []
         i, n = 0, len(buf)
         while i < n:
-            if buf[i] not in (MAGIC_V1, MAGIC_V2):
-                self.stats["garbage_bytes"] += 1
-                i += 1
+            if buf[i] != MAGIC_V2 and buf[i] != MAGIC_V1:
+                j = _next_magic(buf, i + 1, n)  # junk up to the next byte that may start a frame
+                self.stats["garbage_bytes"] += j - i
+                i = j
                 continue
             flen = frame_length(buf, i)
             if flen is None or i + flen > n:

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import hashlib
 
+import pytest
 from hypothesis import given, settings, strategies as st
 from pymavlink.dialects.v10 import common as M1
 from pymavlink.dialects.v20 import common as M
@@ -132,3 +133,54 @@ def test_pack_datagrams_keeps_whole_frames_under_the_limit():
     reader = FrameReader()
     assert sum(len(reader.read(g)) for g in grams) == 100 and reader.stats["frames"] == 100
     assert pack_datagrams([]) == [] and pack_datagrams([b"x" * 2000]) == [b"x" * 2000]
+
+
+def _per_byte_reference(data: bytes):
+    """The reader's rule written the slow way: look for a frame at every byte, one byte on."""
+    from wire.framing import FrameReader
+
+    ref = FrameReader()
+    frames, i = [], 0
+    while i < len(data):
+        flen = ref._frame_length(data, i)
+        if flen is None:
+            i += 1
+            continue
+        was_frame, frame = ref.read_one(data[i:i + flen])
+        if frame is not None:
+            frames.append(bytes(frame.raw))
+        i += flen if was_frame else 1
+    return frames, ref.stats
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_junk_between_frames_is_skipped_in_one_search_with_the_same_frames_and_counts(seed):
+    """A flood of random bytes (docs/security.md) is skipped to the next possible frame start
+    at once; the frames read and the bytes counted as garbage are those of a byte-by-byte scan."""
+    import random
+
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    from wire.framing import FrameReader, StreamReader
+
+    rng = random.Random(seed)
+    mav = mavlink2.MAVLink(None, srcSystem=3, srcComponent=191)
+    parts = []
+    for k in range(60):
+        parts.append(rng.randbytes(rng.randint(0, 80)))
+        if k % 7 == 0:
+            parts.append(bytes((0xFD,)) + rng.randbytes(rng.randint(0, 20)))  # a false start
+        parts.append(mav.named_value_int_encode(k, b"D1", k).pack(mav))
+    data = b"".join(parts)
+    reader = FrameReader()
+    got = [bytes(f.raw) for f in reader.read(data)]
+    frames, counts = _per_byte_reference(data)
+    assert got == frames and len(got) >= 50
+    counts["datagrams"] = 1
+    assert reader.stats == counts and reader.stats["garbage_bytes"] > 1000
+    # the same bytes as a stream, in pieces: the same frames (a false start near the end waits
+    # for the bytes it claims, so the stream ends on zeros that complete it)
+    stream = StreamReader(FrameReader())
+    tail = data + bytes(300)
+    pieces = [tail[i:i + 97] for i in range(0, len(tail), 97)]
+    assert [bytes(f.raw) for p in pieces for f in stream.read(p)] == got
