@@ -35,8 +35,9 @@ DROP_REASONS = ("garbage_bytes", "truncated", "bad_crc", "mavlink1", "unknown_ms
 
 #: decoded frames kept for the other readers of this process (FrameReader._decode): the readers
 #: of one broadcast frame all read it within one tick of the simulated fleet, a few dozen frames
-#: for 26 drones; 1024 (about 1 MB) leaves room for bursts and duplicates
-DECODE_CACHE_FRAMES = 1024
+#: for 26 drones; 4096 (about 4 MB) leaves room for bursts and duplicates, such as a flood's
+#: thousands of frames per datagram burst, which every companion of a simulated fleet reads in turn
+DECODE_CACHE_FRAMES = 4096
 _DECODED: dict[bytes, object] = {}
 
 
