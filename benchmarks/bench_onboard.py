@@ -163,7 +163,7 @@ def _cpu(samples) -> dict:
     return {"cpu_p50": float(np.median(c)), "cpu_p99": float(np.percentile(c, 99))}
 
 
-def _autopilot_scene(bundle: Path, key: bytes | None):
+def autopilot_scene(bundle: Path, key: bytes | None):
     """Drone 0's companion on an own-vehicle link and the fleet network, the vehicle and the peers
     that talk to it (all signed with ``key`` if given), and the sink its publications go to."""
     from mission import sample_missions
@@ -194,7 +194,7 @@ def bench_autopilot(bundle: Path, decisions: int, rng: np.random.Generator, key:
     """The same decisions with an own-vehicle link and the fleet network; ``key``: every frame
     signed (the vehicle's, the peers', ours) and checked, as with ``--signing-key``
     (docs/security.md), the peer checks of onboard/peer_check.py running either way."""
-    s, link, fleet, vehicle, peers, agent, sink = _autopilot_scene(bundle, key)
+    s, link, fleet, vehicle, peers, agent, sink = autopilot_scene(bundle, key)
     dt = s.step_seconds
 
     radio_fleet = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -202,9 +202,9 @@ def bench_autopilot(bundle: Path, decisions: int, rng: np.random.Generator, key:
     fleet_addr = fleet.sock.getsockname()
     # warm up: every peer heard, the own vehicle heard, then straight into the mission
     base = np.tile(s.base_xy, (s.n_drones, 1))
-    for f in _fleet_frames(s, peers, 1.0, base, 0, True):
+    for f in fleet_frames(s, peers, 1.0, base, 0, True):
         radio_fleet.sendto(f, fleet_addr)
-    vehicle.sock.sendto(_own_frames(s, vehicle, 1.0, base[0], 0), link.address)
+    vehicle.sock.sendto(own_frames(s, vehicle, 1.0, base[0], 0), link.address)
     time.sleep(0.02)
     link.poll(0.1)
     fleet.poll(0.1)
@@ -219,7 +219,7 @@ def bench_autopilot(bundle: Path, decisions: int, rng: np.random.Generator, key:
     for i in range(decisions):
         t = (i + 1) * dt + 0.01
         hj = i // 20  # a battery drains (slowly here, so thousands of decisions fit in it); it never refills
-        frames = _fleet_frames(s, peers, t, cells_all[i], hj, totals=(i % 4 == 0))
+        frames = fleet_frames(s, peers, t, cells_all[i], hj, totals=(i % 4 == 0))
         frames_fleet = len(frames)
         for f in frames:
             radio_fleet.sendto(f, fleet_addr)
@@ -229,7 +229,7 @@ def bench_autopilot(bundle: Path, decisions: int, rng: np.random.Generator, key:
         a = time.perf_counter()
         fleet.poll(0.0)                                    # the peers, as they arrive during the step
         fleet_parse.append(time.perf_counter() - a)
-        data = _own_frames(s, vehicle, t, cells_all[i, 0], hj)
+        data = own_frames(s, vehicle, t, cells_all[i, 0], hj)
         vehicle.sock.sendto(data, link.address)
         while not select_ready(link.sock):
             pass
@@ -285,7 +285,7 @@ def _mark_commands(link) -> list:
     return at
 
 
-def _own_frames(s, vehicle, t_s, cell, hj) -> bytes:
+def own_frames(s, vehicle, t_s, cell, hj) -> bytes:
     """One datagram of the own vehicle's telemetry at ``t_s``: heartbeat, time, position, battery."""
     ms = int(t_s * 1000)
     north, east = cell_to_ned(s, cell[0], cell[1])
@@ -295,7 +295,7 @@ def _own_frames(s, vehicle, t_s, cell, hj) -> bytes:
     return b"".join(vehicle.pack(0, m) for m in msgs)
 
 
-def _fleet_frames(s, peers, t_s, cells, hj, totals) -> list[bytes]:
+def fleet_frames(s, peers, t_s, cells, hj, totals) -> list[bytes]:
     """One step of the fleet network as it arrives: per peer 4 relayed positions, 1 battery, its totals."""
     from wire.fleetnet import encode_done
 

@@ -15,16 +15,13 @@ import argparse
 import functools
 import hashlib
 import socket
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import bench_onboard as B  # noqa: E402 - the sibling script's scene and frames
-
-from onboard.loop import Phase  # noqa: E402
+import bench_onboard as B  # the sibling script's scene and frames (its folder is on the path as a script's)
+from onboard.loop import Phase
 
 
 def main() -> int:
@@ -34,14 +31,14 @@ def main() -> int:
     ap.add_argument("--decisions", type=int, default=20)
     args = ap.parse_args()
     key = hashlib.sha256(b"bench key").digest() if args.signed else None
-    s, link, fleet, vehicle, peers, agent, sink = B._autopilot_scene(Path(args.bundle), key)
+    s, link, fleet, vehicle, peers, agent, sink = B.autopilot_scene(Path(args.bundle), key)
     radio = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     radio.bind(("127.0.0.1", 0))
     to_fleet = fleet.sock.getsockname()
     base = np.tile(s.base_xy, (s.n_drones, 1))
-    for f in B._fleet_frames(s, peers, 1.0, base, 0, True):
+    for f in B.fleet_frames(s, peers, 1.0, base, 0, True):
         radio.sendto(f, to_fleet)
-    vehicle.sock.sendto(B._own_frames(s, vehicle, 1.0, base[0], 0), link.address)
+    vehicle.sock.sendto(B.own_frames(s, vehicle, 1.0, base[0], 0), link.address)
     time.sleep(0.05)
     link.poll(0.1)
     fleet.poll(0.1)
@@ -56,13 +53,13 @@ def main() -> int:
 
     for i in range(args.decisions):
         t = (i + 1) * s.step_seconds + 0.01
-        for f in B._fleet_frames(s, peers, t, cells[i], i // 20, totals=(i % 4 == 0)):
+        for f in B.fleet_frames(s, peers, t, cells[i], i // 20, totals=(i % 4 == 0)):
             radio.sendto(f, to_fleet)
         while not B.select_ready(fleet.sock):
             pass
         time.sleep(0.002)
         fleet.poll(0.0)
-        vehicle.sock.sendto(B._own_frames(s, vehicle, t, cells[i, 0], i // 20), link.address)
+        vehicle.sock.sendto(B.own_frames(s, vehicle, t, cells[i, 0], i // 20), link.address)
         while not B.select_ready(link.sock):
             pass
         functools.reduce(decision, [0, 0])  # the one call callgrind's --toggle-collect counts
