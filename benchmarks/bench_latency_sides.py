@@ -77,7 +77,7 @@ def _cost_table(pooled: dict, scenarios) -> str:
 
 
 def against_main(args, script: Path) -> int:
-    from bench_onboard import make_bundles  # noqa: PLC0415 - the sibling script, on sys.path as its folder
+    from bench_onboard import make_bundles
 
     tree = Path(args.against).resolve()
     rev = (tree / ".rev").read_text().strip() if (tree / ".rev").exists() else str(tree)

@@ -377,7 +377,7 @@ def main() -> int:
     ap.add_argument("--rounds", type=int, default=2, help="--against: rounds of alternating runs (default: 2)")
     args = ap.parse_args()
     if args.against:
-        from bench_latency_sides import against_main  # noqa: PLC0415 - only this mode needs it
+        from bench_latency_sides import against_main
 
         return against_main(args, Path(__file__).resolve())
     if args.signing:

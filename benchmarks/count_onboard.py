@@ -18,9 +18,9 @@ import socket
 import time
 from pathlib import Path
 
+import bench_onboard as B  # the sibling script's scene and frames (its folder is on the path as a script's)
 import numpy as np
 
-import bench_onboard as B  # the sibling script's scene and frames (its folder is on the path as a script's)
 from onboard.loop import Phase
 
 

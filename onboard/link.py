@@ -30,8 +30,8 @@ from wire.sockets import udp_socket
 from wire.taskboard import TaskBoard, message_name
 
 from .clock import SimClock
-from .transport import drain, open_transport
 from .one_brain import OneBrain
+from .transport import drain, open_transport
 
 
 NAMED_VALUE_FLOAT = mavlink2.MAVLink_named_value_float_message

@@ -27,7 +27,6 @@ from mission.grid import MOVE_FOR
 from .link import Link
 from .reserve import ReserveEstimator
 
-
 #: ages are compared with this much slack, so a replay from a tlog (its microsecond stamps,
 #: ground/replay.py) judges an age that sits exactly on a limit as the flight did
 AGE_TOLERANCE_S = 1e-5
@@ -156,7 +155,7 @@ class WorldModel:
             north, east = (v.north, v.east) if heard else (0.0, 0.0)
             cells.append(_cell(s, north, east))
             battery.append(full - v.energy_consumed_hj * 100.0 / jpu)
-            ages.append(p_age if p_age >= b_age else b_age)
+            ages.append(max(p_age, b_age))
             rows.append((heard, p_age, b_age, north, east))
         if problem is None:
             problem = self._problem(rows)

@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import struct
 from collections import Counter
+from collections.abc import Callable
 from operator import itemgetter
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
 

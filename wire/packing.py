@@ -15,9 +15,10 @@ from __future__ import annotations
 
 import hashlib
 import struct
-from functools import lru_cache
+from collections.abc import Callable
+from functools import cache, lru_cache
 from operator import itemgetter
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -34,7 +35,7 @@ class Plan(NamedTuple):
     counter: str           # "tx_<type>": the link's counter of frames of this type sent
 
 
-@lru_cache(maxsize=None)
+@cache
 def plan(cls) -> Plan:
     """How to pack a pymavlink message class: its fields in wire order, arrays spread (a
     ``char`` array is one bytes value, as pymavlink passes it)."""
