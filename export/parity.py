@@ -5,7 +5,10 @@ mission environment, every other reading of the bundle — ONNX Runtime and onnx
 ``ReferenceEvaluator`` (fleet graph and each drone's graph) and the numpy runtime (fleet
 call and each drone loaded alone) — must give max |dQ| <= 1e-5 and the same greedy action
 wherever the source's top-two Q gap exceeds 1e-4 (below that, float32 rounding may
-legitimately flip a near-tie).
+legitimately flip a near-tie). Both bounds are per unit of the Q-values' scale,
+max(1, max |Q|): float32 rounds relative to the size of what it sums, so a network whose
+values reach 300 (a trained grid-8) differs from its source by ~300 times more, in absolute
+terms, than one whose values stay near 1, for the same rounding.
 
 :func:`compare` is the one comparison of an artifact's Q-values with its source's: the ONNX
 graphs and the numpy runtime here, the C (float32 and int8) and Lua targets in
@@ -55,9 +58,10 @@ def compare(reference: np.ndarray, other: np.ndarray, max_abs_dq: float | None =
     if other.shape != reference.shape:
         raise ValueError(f"parity: output shaped {other.shape}, expected {reference.shape}")
     max_abs_dq = MAX_ABS_DQ if max_abs_dq == _DEFAULT else max_abs_dq
+    scale = q_scale(reference)
     top2 = np.sort(reference, axis=-1)[..., -2:]
     gap = top2[..., 1] - top2[..., 0]
-    decisive = gap > ARGMAX_GAP
+    decisive = gap > ARGMAX_GAP * scale
     chosen = other.argmax(-1) if other_argmax is None else np.asarray(other_argmax)
     agree = reference.argmax(-1) == chosen
     mismatch = ~agree & decisive
@@ -70,7 +74,13 @@ def compare(reference: np.ndarray, other: np.ndarray, max_abs_dq: float | None =
             "q_regret_mean": float((reference.max(-1) - chosen_q).mean()),
             "q_regret_max": float((reference.max(-1) - chosen_q).max()),
             "flips_max_rel_gap": float((gap / spread)[~agree].max()) if (~agree).any() else 0.0,
-            "passed": bool((max_abs_dq is None or dq <= max_abs_dq) and mismatch.sum() == 0)}
+            "q_scale": scale,
+            "passed": bool((max_abs_dq is None or dq <= max_abs_dq * scale) and mismatch.sum() == 0)}
+
+
+def q_scale(reference: np.ndarray) -> float:
+    """What the parity bounds are per unit of: max(1, max |Q|) of the reference (module doc)."""
+    return max(1.0, float(np.max(np.abs(reference)))) if reference.size else 1.0
 
 
 def run_parity(qnet, bundle: Path, manifest: dict[str, Any], n_states: int = DEFAULT_STATES,
@@ -106,7 +116,8 @@ def run_parity(qnet, bundle: Path, manifest: dict[str, Any], n_states: int = DEF
         "states": len(states),
         "state_sampler": "mission.MissionEnv, 250 missions, each drone random or planner per step (p = 0.5)",
         "seed": seed,
-        "tolerance": {"max_abs_dq": MAX_ABS_DQ, "argmax_where_top2_gap_exceeds": ARGMAX_GAP},
+        "tolerance": {"max_abs_dq": MAX_ABS_DQ, "argmax_where_top2_gap_exceeds": ARGMAX_GAP,
+                      "per_unit_of": "max(1, max |Q|) of the source", "q_scale": q_scale(ref)},
         "q_range": [float(ref.min()), float(ref.max())],
         "runtimes": results,
         "passed": all(r["passed"] for r in results.values()),
