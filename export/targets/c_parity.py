@@ -113,7 +113,7 @@ def c_parity(s: Scenario, rt, c_dir: Path, drones: tuple[int, ...], quant: str, 
         checks["Q bit-identical to the integer model (int8.forward)"] = report["max_abs_dq_vs_integer_model"] == 0.0
         checks[f"int8 argmax agreement >= {min_agreement:.1%}"] = report["argmax_agreement"] >= min_agreement
     else:
-        checks[f"max |dQ| <= {MAX_ABS_DQ:g}, the same argmax where the top-two gap > 1e-4"] = cmp["passed"]
+        checks[f"max |dQ| <= {MAX_ABS_DQ:g} x max(1, |Q|), the same argmax where the top-two gap > 1e-4 x the same"] = cmp["passed"]
         checks["modn_decide = onboard shielded action"] = report["decide_mismatch"] == 0
     report["checks"] = checks
     report["passed"] = all(checks.values())

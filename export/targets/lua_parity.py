@@ -148,7 +148,7 @@ def lua_parity(s: Scenario, rt, lua_file: Path, drones, states: WorldStates, mar
               "decide_mismatch": int((~decide_ok).sum()),
               "vm_instructions": vm, "rows_per_tick": rows, "vm_budget": VM_BUDGET}
     report["checks"] = {"encoder exact": report["encoder_max_abs_diff"] == 0.0,
-                        f"max |dQ| <= {MAX_ABS_DQ:g}, the same argmax where the top-two gap > 1e-4": cmp["passed"],
+                        f"max |dQ| <= {MAX_ABS_DQ:g} x max(1, |Q|), the same argmax where the top-two gap > 1e-4 x the same": cmp["passed"],
                         "decide = onboard shielded action": report["decide_mismatch"] == 0,
                         f"every step() call under {VM_BUDGET} VM instructions": vm["max_per_step_call"] < VM_BUDGET}
     if report["whole_decision_in_one_call"]:

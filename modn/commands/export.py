@@ -80,7 +80,9 @@ def summary(out, manifest) -> str:
              f"network {net['obs_size']}-{'-'.join(map(str, net['hidden']))}-{net['n_actions']} {net['dtype']}"]
     for name, f in manifest["files"].items():
         lines.append(f"  {name:<16} {f['bytes']:>9} bytes  sha256 {f['sha256'][:16]}")
-    lines.append(f"parity on {par['states']} environment states (max |dQ| <= {par['tolerance']['max_abs_dq']:g}):")
+    tol = par["tolerance"]
+    lines.append(f"parity on {par['states']} environment states (max |dQ| <= {tol['max_abs_dq']:g} x max(1, |Q|),"
+                 f" here x {tol.get('q_scale', 1.0):.3g}):")
     lines.append("| runtime | max abs dQ | argmax checked | argmax mismatches |")
     lines.append("|---|---:|---:|---:|")
     for name, r in par["runtimes"].items():
