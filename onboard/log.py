@@ -38,6 +38,7 @@ class DecisionLog:
             self._f = None
 
 
-def print_json(record: dict[str, Any], stream: IO[str] = sys.stdout) -> None:
+def print_json(record: dict[str, Any], stream: IO[str] | None = None) -> None:
+    stream = sys.stdout if stream is None else stream  # looked up now: a caller may have replaced it
     stream.write(json.dumps(_clean(record)) + "\n")
     stream.flush()
