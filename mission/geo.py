@@ -39,7 +39,7 @@ def cell_of(s: Scenario, north: float, east: float) -> tuple[int, int]:
     n = s.grid_size - 1
     x = round(east / s.cell_size_m + n)
     y = round(n - north / s.cell_size_m)
-    return (0 if x < 0 else n if x > n else x), (0 if y < 0 else n if y > n else y)
+    return (0 if x < 0 else min(x, n)), (0 if y < 0 else min(y, n))
 
 
 def in_grid(s: Scenario, north: float, east: float) -> bool:

@@ -15,17 +15,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from pymavlink.dialects.v20 import common as mavlink
+
 from mission import Scenario
 from mission.geo import cell_of, in_grid
-
 from wire.ids import CopterMode
 
 from .ardupilot import HOLD_MODES, NO_ARM_MODES
 from .battery import Battery
 from .settings import VehicleConfig  # declared there with every autopilot setting
 from .world import CaptureSession, World
-
-from pymavlink.dialects.v20 import common as mavlink
 
 R = mavlink  # MAV_RESULT_* names
 

@@ -4,7 +4,8 @@ from __future__ import annotations
 import hashlib
 
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pymavlink.dialects.v10 import common as M1
 from pymavlink.dialects.v20 import common as M
 
