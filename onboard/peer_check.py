@@ -39,6 +39,7 @@ from collections import Counter, deque
 from dataclasses import dataclass
 
 from mission import Scenario
+from mission.geo import cell_of
 
 #: every counter this module writes (the reports and docs/security.md list them)
 CHECK_COUNTERS = ("implausible_position", "implausible_move", "battery_rose", "implausible_drain",
@@ -115,7 +116,6 @@ class PeerCheck:
     def __init__(self, s: Scenario, task_xy, lengths, stats: Counter | None = None,
                  limits: PeerLimits | None = None) -> None:
         self.s, self.limits = s, limits or PeerLimits.from_scenario(s)
-        self.n = s.grid_size - 1
         self.task_at = {(int(x), int(y)): j for j, (x, y) in enumerate(task_xy)}
         self.lengths = [int(v) for v in lengths]
         self.stats: Counter = Counter() if stats is None else stats
@@ -185,7 +185,7 @@ class PeerCheck:
             dn, de, dd = north - t.pos[0], east - t.pos[1], down - t.pos[2]
             if dn * dn + de * de > (L.speed_mps * span + L.tolerance_m) ** 2 or abs(dd) > L.climb_mps * span + L.tolerance_m:
                 return self._refuse(t, "implausible_move", now)
-        cell = self._cell(north, east)
+        cell = cell_of(self.s, north, east)  # inside the fence (checked above): never NaN
         j = self.task_at.get(cell)
         if j is not None and cell == t.cell:
             t.dwell[j] += max(0.0, now - t.pos_at)  # seen at this task's cell at both ends
@@ -253,9 +253,3 @@ class PeerCheck:
         elif len(t.strikes) >= L.strikes:
             t.quarantined, t.quiet_since = True, now
             self.stats["quarantines"] += 1
-
-    def _cell(self, north: float, east: float) -> tuple[int, int]:
-        c, n = self.s.cell_size_m, self.n
-        x = min(max(round(east / c + n), 0), n)
-        y = min(max(round(n - north / c), 0), n)
-        return int(x), int(y)

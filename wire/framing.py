@@ -13,7 +13,6 @@ pymavlink still does the decoding and the CRC (``MAVLink.decode``, with CRC_EXTR
 """
 from __future__ import annotations
 
-import struct
 from collections import Counter
 from collections.abc import Callable
 from operator import itemgetter
@@ -21,7 +20,7 @@ from typing import NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from .packing import crc16
+from .packing import HEADER_V2, crc16
 from .signing import SIGNATURE_LEN, SignatureChecker, Verdict
 
 MAGIC_V2, MAGIC_V1 = mavlink.PROTOCOL_MARKER_V2, mavlink.PROTOCOL_MARKER_V1
@@ -54,7 +53,6 @@ class DecodePlan(NamedTuple):
     strings: tuple         # the arguments that are bytes, which decode strips of trailing NULs
 
 
-_HEADER_V2 = struct.Struct("<BBBBBBBHB")
 _PLANS: dict[int, DecodePlan | None] = {}
 
 
@@ -83,7 +81,7 @@ def decode(decoder, raw: bytearray):
     itself go to pymavlink; tests/onboard/test_latency_decode.py compares the two on every type."""
     if raw[0] != MAGIC_V2 or decoder.signing.secret_key is not None or len(raw) < HEADER_LEN_V2 + CRC_LEN:
         return decoder.decode(raw)
-    _, mlen, incompat, compat, seq, src, comp, low, high = _HEADER_V2.unpack_from(raw)
+    _, mlen, incompat, compat, seq, src, comp, low, high = HEADER_V2.unpack_from(raw)
     msgid = low | high << 16
     plan = _PLANS.get(msgid, False)
     if plan is False:

@@ -16,13 +16,14 @@ from __future__ import annotations
 import hashlib
 import struct
 from collections.abc import Callable
-from functools import cache, lru_cache
+from functools import cache
 from operator import itemgetter
 from typing import NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
-_HEADER = struct.Struct("<BBBBBBBHB")
+#: the MAVLink 2 header: magic, length, incompat and compat flags, seq, sysid, compid, msgid (low 16 + high 8 bits)
+HEADER_V2 = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
 _SIGN_HEAD = struct.Struct("<BQ")
 _mcrf4xx = getattr(mavlink, "mcrf4xx", None)  # fastcrc's CRC-16/MCRF4XX, pymavlink's own when installed
@@ -79,7 +80,7 @@ def pack_frame(mav, cls, fields) -> bytes:
     n = len(body.rstrip(b"\x00")) or 1  # MAVLink 2 drops trailing zero bytes, keeping at least one
     sg = mav.signing
     signed = sg.sign_outgoing
-    frame = _HEADER.pack(253, n, mavlink.MAVLINK_IFLAG_SIGNED if signed else 0, 0, mav.seq, mav.srcSystem,
+    frame = HEADER_V2.pack(253, n, mavlink.MAVLINK_IFLAG_SIGNED if signed else 0, 0, mav.seq, mav.srcSystem,
                          mav.srcComponent, p.msgid & 0xFFFF, p.msgid >> 16) + body[:n]
     frame += _CRC.pack(crc16(frame[1:] + p.crc_extra))
     if signed:
