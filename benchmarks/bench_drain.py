@@ -15,17 +15,16 @@ import json
 import sys
 
 from ground.drain_study import CASES, DRAINS, sweep
+from mission.tables import markdown_table
 
 
 def table(rows: list[dict]) -> str:
-    out = ["| preset | K | battery | drain | reserve | violations | packs < 0 | tasks | steps | least left | parked with work |",
-           "|---|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|"]
-    for r in rows:
-        steps = "-" if r["steps"] is None else f"{r['steps']:.1f}"
-        out.append(f"| {r['scenario']} | {r['K']} | {r['battery']:g} | {r['drain']:g} | {r['reserve']} | "
-                   f"{r['violations']} | {r['below_zero']} | {r['tasks_done']}/{r['n_tasks']} | {steps} | "
-                   f"{r['min_left']:.1f} | {r['parked_with_work']} |")
-    return "\n".join(out)
+    headers = ["preset", "K", "battery", "drain", "reserve", "violations", "packs < 0", "tasks", "steps", "least left",
+               "parked with work"]
+    body = [[r["scenario"], r["K"], f"{r['battery']:g}", f"{r['drain']:g}", r["reserve"], r["violations"],
+             r["below_zero"], f"{r['tasks_done']}/{r['n_tasks']}", "-" if r["steps"] is None else f"{r['steps']:.1f}",
+             f"{r['min_left']:.1f}", r["parked_with_work"]] for r in rows]
+    return markdown_table(headers, body, align="lrrrl" + "r" * 6)
 
 
 def main(argv=None) -> int:

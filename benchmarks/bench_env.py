@@ -16,6 +16,7 @@ import numpy as np
 
 from mission import MissionEnv, presets, sample_missions
 from mission.reference import ReferenceMission
+from mission.tables import markdown_header, markdown_row
 
 
 def vector_rate(s, E, seconds):
@@ -62,8 +63,7 @@ def main() -> None:
     if args.malloc == "tuned":
         from modn.alloc import tune_malloc
         print(f"malloc tuned: {tune_malloc()}")
-    print("| K | E | vectorised agent-steps/s | reference agent-steps/s | ratio |")
-    print("|---:|---:|---:|---:|---:|")
+    print(markdown_header(["K", "E", "vectorised agent-steps/s", "reference agent-steps/s", "ratio"], align="rrrrr"))
     for name in args.scenarios:
         s = presets.get(name)
         for E in args.envs:
@@ -72,7 +72,7 @@ def main() -> None:
                 vec.append(vector_rate(s, E, args.seconds))
                 ref.append(reference_rate(s, E, args.seconds))
             v, r = statistics.median(vec), statistics.median(ref)
-            print(f"| {s.n_drones} | {E} | {v:,.0f} | {r:,.0f} | {v / r:.1f}x |", flush=True)
+            print(markdown_row([s.n_drones, E, f"{v:,.0f}", f"{r:,.0f}", f"{v / r:.1f}x"]), flush=True)
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@ from bench.machine import CpuWatch, describe, machine_facts
 from bench.inference_bench import RUNTIMES, cold_start, measure_latency
 from export.bundle_writer import export_untrained
 from mission import presets
+from mission.tables import markdown_header, markdown_row
 
 
 def main() -> int:
@@ -29,9 +30,9 @@ def main() -> int:
     v = machine_facts()
     libs = v["libraries"]
     print(f"Python {v['python']}, numpy {libs['numpy']}, onnxruntime {libs['onnxruntime']}, torch {libs['torch']}\n")
-    print("| scenario (K, obs) | runtime | one drone median µs | p99 µs | fleet median µs | p99 µs | vs numpy (one / fleet) "
-          "| cold start ms in process / whole process | peak RSS MB | torch/onnx imported |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---|")
+    print(markdown_header(["scenario (K, obs)", "runtime", "one drone median µs", "p99 µs", "fleet median µs", "p99 µs",
+                           "vs numpy (one / fleet)", "cold start ms in process / whole process", "peak RSS MB",
+                           "torch/onnx imported"], align="ll" + "r" * 7 + "l"))
     with tempfile.TemporaryDirectory(prefix="bench-inference-") as tmp, CpuWatch() as watch:
         for name in args.scenarios:
             s = presets.get(name)
@@ -42,10 +43,12 @@ def main() -> int:
             for rt in RUNTIMES:
                 c = cold_start(b, rt, runs=args.cold_runs)
                 one, fl = lat[rt]["one"], lat[rt]["fleet"]
-                print(f"| {name} ({s.n_drones}, {m['network']['obs_size']}) | {rt} | {one['median_us']:.1f} | {one['p99_us']:.1f} | "
-                      f"{fl['median_us']:.1f} | {fl['p99_us']:.1f} | {one['median_us'] / base['one']['median_us']:.2f}x / "
-                      f"{fl['median_us'] / base['fleet']['median_us']:.2f}x | {c['in_process_ms']:.0f} / {c['process_wall_ms']:.0f} | "
-                      f"{c['peak_rss_mb']:.1f} | {', '.join(c['heavy_imports']) or 'none'} |", flush=True)
+                print(markdown_row([
+                    f"{name} ({s.n_drones}, {m['network']['obs_size']})", rt, f"{one['median_us']:.1f}",
+                    f"{one['p99_us']:.1f}", f"{fl['median_us']:.1f}", f"{fl['p99_us']:.1f}",
+                    f"{one['median_us'] / base['one']['median_us']:.2f}x / {fl['median_us'] / base['fleet']['median_us']:.2f}x",
+                    f"{c['in_process_ms']:.0f} / {c['process_wall_ms']:.0f}", f"{c['peak_rss_mb']:.1f}",
+                    ", ".join(c["heavy_imports"]) or "none"]), flush=True)
     print(f"\nMachine (measured): {describe(v, watch.result())}.")  # bench/machine.py
     return 0
 

@@ -38,6 +38,7 @@ import torch
 
 from mission import MissionEnv, Scenario, presets
 from mission.baselines import run_missions, summarize
+from mission.tables import markdown_header, markdown_row
 from adapters.pettingzoo_env import MissionParallelEnv
 from trainer.evaluate import baseline_reports, eval_missions, report_dict
 
@@ -218,14 +219,14 @@ def table_cmd(args) -> None:
     groups: dict = {}
     for r in rows:
         groups.setdefault((r["scenario"], r["budget_s"]), {}).setdefault(r["trainer"], []).append(r)
-    print("| scenario, budget | trainer | seeds | greedy success per seed | mean steps per seed (x planner) | "
-          "first 100 % validation, s | mission steps/s (median) | CPU s received per cell | planner | random |")
-    print("|---|---|---|---|---|---|---:|---|---|---|")
+    print(markdown_header(["scenario, budget", "trainer", "seeds", "greedy success per seed",
+                           "mean steps per seed (x planner)", "first 100 % validation, s", "mission steps/s (median)",
+                           "CPU s received per cell", "planner", "random"], align="llllllrlll"))
     for (scen, budget), by in groups.items():
         for trainer in ("modn", "dqn", "ppo"):
             rs = sorted(by.get(trainer, []), key=lambda r: r["seed"])
             if not rs:
-                print(f"| {scen}, {budget:g} s | {_NAMES[trainer]} | 0 | not run | | | | | | |")
+                print(markdown_row([f"{scen}, {budget:g} s", _NAMES[trainer], 0, "not run"] + [""] * 6))
                 continue
             p, rnd = rs[0]["planner"], rs[0]["random"]
             succ = " / ".join(f"{r['eval']['success_rate']:.0%}" for r in rs)
@@ -233,8 +234,9 @@ def table_cmd(args) -> None:
             rate = statistics.median(r["steps_per_s"] for r in rs)
             first = " / ".join(_first_full(r) for r in rs)
             cpu = " / ".join(f"{r['cpu_s']:.0f}" if "cpu_s" in r else "?" for r in rs)
-            print(f"| {scen}, {budget:g} s | {_NAMES[trainer]} | {len(rs)} | {succ} | {steps} | {first} | {rate:.0f} | {cpu} | "
-                  f"{p['success_rate']:.0%}, {p['mean_steps']:.2f} | {rnd['success_rate']:.0%}, {rnd['mean_steps']:.1f} |")
+            print(markdown_row([f"{scen}, {budget:g} s", _NAMES[trainer], len(rs), succ, steps, first, f"{rate:.0f}", cpu,
+                                f"{p['success_rate']:.0%}, {p['mean_steps']:.2f}",
+                                f"{rnd['success_rate']:.0%}, {rnd['mean_steps']:.1f}"]))
 
 
 def _first_full(row: dict) -> str:

@@ -19,6 +19,7 @@ from pathlib import Path
 from export.bundle_writer import export_untrained
 from ground.fly import fly_mission
 from mission import presets
+from mission.tables import markdown_header, markdown_row
 
 
 def main() -> None:
@@ -41,15 +42,14 @@ def main() -> None:
                 reports.append(r)
             rows[mode] = (walls, reports)
         base = statistics.median(next(iter(rows.values()))[0])
-        print(f"| mode | median wall s ({args.runs} runs) | min | max | vs simulated | sim s flown | "
-              f"drones home | steps decided |")
-        print("|---|---:|---:|---:|---:|---:|---:|---:|")
+        print(markdown_header(["mode", f"median wall s ({args.runs} runs)", "min", "max", "vs simulated", "sim s flown",
+                               "drones home", "steps decided"]))
         for mode, (walls, reports) in rows.items():
             med = statistics.median(walls)
             r = reports[0]
-            print(f"| {mode} | {med:.2f} | {min(walls):.2f} | {max(walls):.2f} | {med / base:.1f}x | "
-                  f"{r['fleet']['sim_time_s']:.1f} | {r['drones_home']}/{r['n_drones']} | "
-                  f"{', '.join(str(o['steps_decided']) for o in r['onboard'])} |")
+            print(markdown_row([mode, f"{med:.2f}", f"{min(walls):.2f}", f"{max(walls):.2f}", f"{med / base:.1f}x",
+                                f"{r['fleet']['sim_time_s']:.1f}", f"{r['drones_home']}/{r['n_drones']}",
+                                ", ".join(str(o["steps_decided"]) for o in r["onboard"])]))
 
 
 if __name__ == "__main__":

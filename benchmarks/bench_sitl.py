@@ -21,6 +21,7 @@ import sys
 import time
 
 from mission import presets, sample_missions
+from mission.tables import markdown_header, markdown_row
 from sitl_bridge import Fleet
 from ground.pilot import ScriptedPilot
 from ground.planner_flight import fly_and_judge, fly_with_sitl_process, make_plan
@@ -66,17 +67,16 @@ def bench_cpu(seconds: float, runs: int) -> list[str]:
          {"faults": "drop=5,delay=0.2,dup=2,reorder=5"}),
         ("4 vehicles (paper-fixed), default rates", presets.get("paper-fixed"), {}),
     ]
-    rows = ["| fleet, real time (speed 1) | CPU, share of one core (median) | ratio | runs | MAVLink packets/s | UDP datagrams/s | kB/s |",
-            "|---|---:|---:|---:|---:|---:|---:|"]
+    rows = [markdown_header(["fleet, real time (speed 1)", "CPU, share of one core (median)", "ratio", "runs",
+                             "MAVLink packets/s", "UDP datagrams/s", "kB/s"])]
     base = None
     for name, s, kw in configs:
         res = [cpu_run(s, seconds, **kw) for _ in range(runs)]
         cpu = statistics.median(r["cpu_share"] for r in res)
         base = base or cpu
-        rows.append(f"| {name} | {100 * cpu:.1f} % | {cpu / base:.2f} | {runs} | "
-                    f"{statistics.median(r['packets_per_s'] for r in res):.0f} | "
-                    f"{statistics.median(r['datagrams_per_s'] for r in res):.0f} | "
-                    f"{statistics.median(r['kbytes_per_s'] for r in res):.0f} |")
+        rows.append(markdown_row([name, f"{100 * cpu:.1f} %", f"{cpu / base:.2f}", runs]
+                                 + [f"{statistics.median(r[k] for r in res):.0f}"
+                                    for k in ("packets_per_s", "datagrams_per_s", "kbytes_per_s")]))
         print(rows[-1], file=sys.stderr, flush=True)
     return rows
 
@@ -95,8 +95,8 @@ def bench_speed(speeds: list[float], trials: int) -> list[str]:
     s = presets.get("paper-fixed")
     m = sample_missions(s, 1, 0)
     plan = make_plan(s, m)
-    rows = [f"| fleet | speed-up | correct runs | max energy error | worst command lateness (sim s) | tasks done in (steps; grid: {plan.task_steps}) | wall s per run |",
-            "|---|---:|---:|---:|---:|---:|---:|"]
+    rows = [markdown_header(["fleet", "speed-up", "correct runs", "max energy error", "worst command lateness (sim s)",
+                             f"tasks done in (steps; grid: {plan.task_steps})", "wall s per run"])]
     summary = []
     for label, fly in (("own process (`modn sitl`)", fly_with_sitl_process), ("thread beside the pilot", flight_in_process)):
         all_ok_up_to = None
@@ -112,10 +112,11 @@ def bench_speed(speeds: list[float], trials: int) -> list[str]:
                 walls.append(time.monotonic() - t0)
             ok = sum(r.correct for r in results)
             steps = [r.task_steps_fleet for r in results if r.task_steps_fleet is not None]
-            rows.append(f"| {label} | {speed:g}x | {ok}/{trials} | "
-                        f"{100 * max((r.energy_error for r in results), default=float('nan')):.2f} % | "
-                        f"{max((r.max_late_s for r in results), default=float('nan')):.2f} | "
-                        f"{', '.join(f'{x:.2f}' for x in steps) or '-'} | {statistics.median(walls):.1f} |")
+            rows.append(markdown_row([
+                label, f"{speed:g}x", f"{ok}/{trials}",
+                f"{100 * max((r.energy_error for r in results), default=float('nan')):.2f} %",
+                f"{max((r.max_late_s for r in results), default=float('nan')):.2f}",
+                ", ".join(f"{x:.2f}" for x in steps) or "-", f"{statistics.median(walls):.1f}"]))
             print(rows[-1], file=sys.stderr, flush=True)
             if ok == trials and not broken:
                 all_ok_up_to = speed

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .errors import InputError
+from .tables import markdown_table
 
 #: metadata key of a declared field
 KEY = "setting"
@@ -260,11 +261,11 @@ def from_args(cls, args: argparse.Namespace, **extra: Any):
 def flags_table(*classes) -> str:
     """A Markdown table of the flags of ``classes`` (docs/onboard.md and docs/sitl.md show it;
     tests/modn/test_flight_flags.py checks the docs hold it as generated)."""
-    rows = ["| flag | default | unit | valid | what |", "|---|---|---|---|---|"]
+    rows = []
     for cls in classes:
         for d in declared(cls):
             if not d.spec.cli:
                 continue
             default = "required" if d.spec.required else (d.spec.none_means or "unset") if d.default is None else d.default
-            rows.append(f"| `{d.flag}` | {default} | {d.spec.unit} | {d.spec.range_text(d.kind)} | {d.spec.doc} |")
-    return "\n".join(rows)
+            rows.append([f"`{d.flag}`", default, d.spec.unit, d.spec.range_text(d.kind), d.spec.doc])
+    return markdown_table(["flag", "default", "unit", "valid", "what"], rows, align="lllll")

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import re
 
+from mission.tables import markdown_table
+
 from .studies import solved_text, variant_text
 
 #: study -> [(variant pattern, paper's number, success threshold or None, kind)]
@@ -76,18 +78,18 @@ def _verdict(kind: str, threshold: float | None, row: dict, rows: dict[str, dict
 def claim_table(doc: dict) -> str:
     rows = {r["variant"]: r for r in doc["rows"]}
     claims = CLAIMS.get(doc["study"], [])
-    lines = ["| variant | paper's number | random play | planner | modn greedy success | modn greedy steps | "
-             "modn solved after (transitions) | modn training-window success | verdict |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---|"]
+    headers = ["variant", "paper's number", "random play", "planner", "modn greedy success", "modn greedy steps",
+               "modn solved after (transitions)", "modn training-window success", "verdict"]
+    table_rows = []
     for r in doc["rows"]:
         claim = next(((num, thr, kind) for pat, num, thr, kind in claims if re.search(pat, r["variant"])),
                      (r.get("claim") or "-", None, "trend"))
         num, thr, kind = claim
         w = r["train_window_success"]
         window = "-" if w["mean"] != w["mean"] else _spread(w, 100, ".0f", " %")
-        lines.append(
-            f"| {variant_text(r, doc)} | {num} | {_pct(r['random']['success_rate'])}, {r['random']['mean_steps']:.0f} steps | "
-            f"{_pct(r['planner']['success_rate'])}, {r['planner']['mean_steps']:.1f} steps | "
-            f"{_spread(r['success'], 100, '.0f', ' %')} | {_spread(r['steps'], 1, '.1f')} | {solved_text(r)} | {window} | "
-            f"{_verdict(kind, thr, r, rows)} |")
-    return "\n".join(lines) + "\n"
+        table_rows.append([variant_text(r, doc), num,
+                      f"{_pct(r['random']['success_rate'])}, {r['random']['mean_steps']:.0f} steps",
+                      f"{_pct(r['planner']['success_rate'])}, {r['planner']['mean_steps']:.1f} steps",
+                      _spread(r["success"], 100, ".0f", " %"), _spread(r["steps"], 1, ".1f"), solved_text(r),
+                      window, _verdict(kind, thr, r, rows)])
+    return markdown_table(headers, table_rows, align="ll" + "r" * 6 + "l") + "\n"

@@ -20,6 +20,7 @@ import numpy as np
 
 from mission import Scenario, presets
 from mission.errors import InputError
+from mission.tables import markdown_table
 
 from .hyper import PROFILES
 from .durable import atomic_write_text
@@ -300,17 +301,17 @@ def results_markdown(doc: dict) -> str:
              "",
              f"Solved after: collected transitions at a run's first greedy validation (100 missions) with >= "
              f"{100 * SOLVED_SUCCESS:.0f} % success, mean over the seeds that got there.",
-             "",
-             "| variant | reward | learned success | learned steps | solved after | training-window success | random success | random steps | planner success | planner steps | optimum steps | paper's claim |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
-    for r in doc["rows"]:
-        lines.append(
-            f"| {variant_text(r, doc)} | {r['reward_mode']} | {100 * r['success']['mean']:.1f} ± {100 * r['success']['std']:.1f} % | "
-            f"{r['steps']['mean']:.1f} ± {r['steps']['std']:.1f} | {solved_text(r)} | "
-            f"{_window_text(r['train_window_success'])} | "
-            f"{100 * r['random']['success_rate']:.1f} % | "
-            f"{r['random']['mean_steps']:.1f} | {100 * r['planner']['success_rate']:.1f} % | {r['planner']['mean_steps']:.1f} | "
-            f"{_optimum_text(r)} | {r['claim']} |")
+             ""]
+    headers = ["variant", "reward", "learned success", "learned steps", "solved after", "training-window success",
+               "random success", "random steps", "planner success", "planner steps", "optimum steps",
+               "paper's claim"]
+    rows = [[variant_text(r, doc), r["reward_mode"],
+             f"{100 * r['success']['mean']:.1f} ± {100 * r['success']['std']:.1f} %",
+             f"{r['steps']['mean']:.1f} ± {r['steps']['std']:.1f}", solved_text(r),
+             _window_text(r["train_window_success"]), f"{100 * r['random']['success_rate']:.1f} %",
+             f"{r['random']['mean_steps']:.1f}", f"{100 * r['planner']['success_rate']:.1f} %",
+             f"{r['planner']['mean_steps']:.1f}", _optimum_text(r), r["claim"]] for r in doc["rows"]]
+    lines.append(markdown_table(headers, rows, align="ll" + "r" * 9 + "l"))
     return "\n".join(lines) + "\n"
 
 

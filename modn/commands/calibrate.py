@@ -33,6 +33,7 @@ def run(args) -> int:
     from ground.calibrate import calibrate
     from mission.calibration import apply
     from mission.errors import InputError
+    from mission.tables import markdown_table
 
     s = scenario_from_args(args)
     cal = calibrate([Path(p) for p in args.logs])
@@ -50,10 +51,8 @@ def run(args) -> int:
     model = {"hover_w": s.p_hover * s.unit_watts, "forward_w": s.p_forward * s.unit_watts,
              "payload_w": s.p_execute * s.unit_watts, "usable_wh": s.battery_wh}
     print(f"calibration from {len(args.logs)} log(s), {cal.samples} windows; scenario {s.name}")
-    print("| term | fit | +- (1 sd) | scenario's model | fit / model |")
-    print("|---|---:|---:|---:|---:|")
-    for k, v in model.items():
-        fit = getattr(cal, k)
-        print(f"| {k} | {fit:.2f} | {getattr(cal, k + '_sd'):.2f} | {v:.2f} | {fit / v:.3f} |")
+    rows = [[k, f"{getattr(cal, k):.2f}", f"{getattr(cal, k + '_sd'):.2f}", f"{v:.2f}", f"{getattr(cal, k) / v:.3f}"]
+            for k, v in model.items()]
+    print(markdown_table(["term", "fit", "+- (1 sd)", "scenario's model", "fit / model"], rows))
     print(f"residual p99: {cal.residual_p99_w:.2f} W" + (f"; written to {args.out}" if args.out else ""))
     return 0

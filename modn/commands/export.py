@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 
 from mission.errors import InputError
+from mission.tables import markdown_table
 
 
 def add_arguments(p) -> None:
@@ -83,8 +84,7 @@ def summary(out, manifest) -> str:
     tol = par["tolerance"]
     lines.append(f"parity on {par['states']} environment states (max |dQ| <= {tol['max_abs_dq']:g} x max(1, |Q|),"
                  f" here x {tol.get('q_scale', 1.0):.3g}):")
-    lines.append("| runtime | max abs dQ | argmax checked | argmax mismatches |")
-    lines.append("|---|---:|---:|---:|")
-    for name, r in par["runtimes"].items():
-        lines.append(f"| {name} | {r['max_abs_dq']:.2e} | {r['argmax_checked']} | {r['argmax_mismatch']} |")
+    lines.append(markdown_table(["runtime", "max abs dQ", "argmax checked", "argmax mismatches"],
+                                [[name, f"{r['max_abs_dq']:.2e}", r["argmax_checked"], r["argmax_mismatch"]]
+                                 for name, r in par["runtimes"].items()]))
     return "\n".join(lines)
