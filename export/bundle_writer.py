@@ -114,9 +114,10 @@ def place_bundle(tmp: Path, out: Path, force: bool) -> None:
 
 def export_bundle(scenario: Scenario, qnet, out_dir, provenance: dict[str, Any] | None = None, *,
                   force: bool = False, parity_states: int = DEFAULT_STATES, seed: int = 0,
-                  calibration=None) -> dict[str, Any]:
+                  calibration=None, sections: dict[str, Any] | None = None) -> dict[str, Any]:
     """Write a parity-checked bundle of ``qnet`` (a trainer.qnet.StackedQNet) for ``scenario``;
-    ``calibration``: the mission.calibration.CalibrationFile a calibrated scenario came from, if known.
+    ``calibration``: the mission.calibration.CalibrationFile a calibrated scenario came from, if known;
+    ``sections``: further top-level manifest sections (e.g. ``quantisation``, export/quantise.py).
 
     Returns the manifest. Raises ValueError (and writes nothing) if the network does not
     fit the scenario, holds non-finite weights, or fails the parity check.
@@ -133,6 +134,7 @@ def export_bundle(scenario: Scenario, qnet, out_dir, provenance: dict[str, Any] 
         files, arrays, onnx_info = _write_files(tmp, scenario, qnet, weights)
         network = network_section(scenario.n_drones, qnet.obs_size, qnet.hidden, qnet.n_actions)
         manifest = build_manifest(scenario, network, files, arrays, onnx_info, dict(provenance or {}), cal_section)
+        manifest.update(sections or {})
         json.dumps(manifest, default=json_default)  # fail on bad provenance before any parity work
         _write_manifest(tmp, manifest)
         manifest["parity"] = run_parity(qnet, tmp, manifest, n_states=parity_states, seed=seed)

@@ -23,6 +23,7 @@ COMMANDS = {
     "figures": ("figures", "render a reproduced study's figures from its results.json"),
     "export": ("export", "export a training run to a self-describing bundle"),
     "distill": ("distill", "a small student network per drone from a bundle's, gated on mission quality"),
+    "quantise": ("quantise", "fine-tune a bundle on the int8 grid: the device's network, gated on agreement and quality"),
     "bench": ("bench", "inference latency and energy against the battery budget"),
     "sitl": ("sitl", "run a simulated MAVLink fleet on loopback"),
     "onboard": ("onboard", "fly one drone's policy over MAVLink (companion computer)"),

@@ -13,6 +13,8 @@ import shutil
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from mission import N_ACTIONS, Scenario
 from mission.errors import InputError
 from onboard.bundle import MANIFEST, BundleError, read_manifest, read_verified, sha256_file
@@ -75,8 +77,30 @@ def _stage_bundle(src: Path, stage: Path, checkpoint=None, parity_states_bundle:
         raise InputError(f"{src}: neither a bundle (no {MANIFEST}) nor a training run directory")
 
 
+#: the int8 gate of a quantisation-aware fine-tuned bundle (export/quantise.py): its policy is the device's network
+GRID_MIN_AGREEMENT = 0.999
+
+
+def recorded_grid(manifest: dict[str, Any], drones) -> dict[int, list] | None:
+    """Each drone's recorded int8 weight scales (a `modn quantise` bundle), or None for any other bundle."""
+    if "quantisation" not in manifest:
+        return None
+    net = manifest["network"]
+    outs = [*net["hidden"], net["n_actions"]]
+    try:
+        scales = manifest["quantisation"]["grid"]["weight_scales"]
+        grid = {d: [np.asarray(v, np.float64) for v in scales[f"d{d}"]] for d in drones}
+    except (KeyError, TypeError, ValueError):
+        grid = None
+    if grid is None or any([len(v) for v in g] != outs or not all(np.isfinite(v).all() and (v > 0).all() for v in g)
+                           for g in grid.values()):
+        raise InputError("the bundle's quantisation section is malformed: grid.weight_scales needs, per drone "
+                         f"d<k>, one list of positive scales per layer, of sizes {outs}")
+    return grid
+
+
 def _generate_c(s: Scenario, rt, drones, quant: str, margin: float, note: str, stage: Path, seed: int,
-                n_states: int, min_agreement: float, weights: str = "wide") -> dict[str, Any]:
+                n_states: int, min_agreement: float, weights: str = "wide", grid=None) -> dict[str, Any]:
     from .c_parity import c_parity
 
     layers = {d: rt.layers(d) for d in drones}
@@ -84,7 +108,7 @@ def _generate_c(s: Scenario, rt, drones, quant: str, margin: float, note: str, s
     nets: dict[int, list] = layers
     if quant == "int8":
         calib = sample_world_states(s, CALIBRATION_STATES, seed + CALIBRATION_SEED_OFFSET).obs(s)
-        nets = quantise_fleet(layers, calib)
+        nets = quantise_fleet(layers, calib, grids=grid)
         weight_bytes = sum(q.flash_bytes(weights) for L in nets.values() for q in L)
     else:
         weight_bytes = float_bytes
@@ -94,12 +118,16 @@ def _generate_c(s: Scenario, rt, drones, quant: str, margin: float, note: str, s
     parity = c_parity(s, rt, stage, drones, quant, states, margin, min_agreement, nets if quant == "int8" else None)
     if not parity["passed"]:
         failed = [k for k, ok in parity["checks"].items() if not ok]
+        hint = ("; `modn quantise BUNDLE --out QBUNDLE` fine-tunes a network that int8 keeps (docs/embedded.md)"
+                if quant == "int8" and grid is None else "")
         raise InputError(f"the {quant} C target fails its parity gate ({'; '.join(failed)}): greedy agreement "
                          f"{parity['argmax_agreement']:.2%}, max |dQ| {parity['max_abs_dq']:.2g}, "
                          f"{parity['decide_mismatch']} decisions differ, {parity['below_reserve']} below the reserve, "
-                         f"on {parity['states']} states x {len(drones)} drones; nothing written")
+                         f"on {parity['states']} states x {len(drones)} drones; nothing written{hint}")
+    int8_info = {"int8_weights": weights, "int8_rounding": "the bundle's recorded grid (quantisation-aware fine-tune)"
+                 if grid is not None else "GPTQ post-training"}
     return {"files": [c_gen.SOURCE, c_gen.HEADER], "quant": quant, "drones": list(drones),
-            **({"int8_weights": weights} if quant == "int8" else {}),
+            **(int8_info if quant == "int8" else {}),
             "weight_bytes": weight_bytes, "float32_weight_bytes": float_bytes,
             "weight_bytes_ratio": weight_bytes / float_bytes, "shield_margin": margin,
             "state_sampler": "mission.MissionEnv random/planner mix, 1 in 4 batteries redrawn in [0, B] "
@@ -122,9 +150,7 @@ def export_target(src, out, target: str, quant: str = "float32", drone: int | No
         raise InputError(f"--int8-weights must be one of {', '.join(LAYOUTS)}, got {int8_weights!r}")
     if quant == "int8" and target != "c":
         raise InputError("--quant int8 is a C target option (the Lua applet runs float weights)")
-    if int8_min_agreement is None:
-        from .c_parity import INT8_MIN_AGREEMENT as int8_min_agreement
-    if not 0.5 <= int8_min_agreement <= 1.0:
+    if int8_min_agreement is not None and not 0.5 <= int8_min_agreement <= 1.0:
         raise InputError(f"--int8-min-agreement must be in [0.5, 1], got {int8_min_agreement}")
     if parity_states < 10:
         raise InputError(f"--parity-states must be >= 10 for a target, got {parity_states}")
@@ -143,11 +169,16 @@ def export_target(src, out, target: str, quant: str = "float32", drone: int | No
         if drone is not None and (isinstance(drone, bool) or not 0 <= drone < s.n_drones):
             raise InputError(f"--drone must be in [0, {s.n_drones - 1}] for this bundle, got {drone}")
         drones = tuple(range(s.n_drones)) if drone is None else (int(drone),)
+        grid = recorded_grid(manifest, drones) if quant == "int8" else None
+        if int8_min_agreement is None:  # a fine-tuned bundle's policy is the device's network: the issue's bar
+            from .c_parity import INT8_MIN_AGREEMENT
+
+            int8_min_agreement = INT8_MIN_AGREEMENT if grid is None else GRID_MIN_AGREEMENT
         margin = default_margin(s)
         note = f"scenario {s.name}, weights.npz sha256 {manifest['files']['weights.npz']['sha256'][:16]}"
         if target == "c":
             info = _generate_c(s, rt, drones, quant, margin, note, stage, seed, parity_states, int8_min_agreement,
-                               int8_weights)
+                               int8_weights, grid)
         else:
             from .lua_gen import generate_lua
 

@@ -148,8 +148,23 @@ def _check_sum_range(n_in: int, bias: np.ndarray, i: int) -> None:
                          "units) could overflow the int32 accumulator")
 
 
-#: how the weights are rounded: "gptq" (error-compensated), "nearest"
-ROUNDINGS = ("gptq", "nearest")
+#: how the weights are rounded: "gptq" (error-compensated), "nearest", or "grid": the weights already
+#: lie on a recorded int8 grid (a quantisation-aware fine-tuned bundle, export/quantise.py), read exactly
+ROUNDINGS = ("gptq", "nearest", "grid")
+#: how far from an integer w / s may be on a recorded grid (float32 storage of q x s is ~1e-7 relative)
+GRID_TOLERANCE = 1e-3
+
+
+def on_grid(w64: np.ndarray, s_w: np.ndarray, i: int) -> np.ndarray:
+    """(in, out) float weights on the grid of ``s_w`` (out,) -> (out, in) int8; InputError if any is off it."""
+    v = w64 / s_w
+    q = np.round(v)
+    off = np.abs(v - q).max(initial=0.0)
+    if off > GRID_TOLERANCE or np.abs(q).max(initial=0) > W_MAX:
+        raise InputError(f"the bundle's layer {i} weights are not on its recorded int8 grid (largest distance "
+                         f"{off:.3g} of a step, largest |q| {np.abs(q).max(initial=0):.0f}): the bundle was edited "
+                         "after its quantisation-aware fine-tune")
+    return q.astype(np.int8).T
 
 
 def weight_scales(w64: np.ndarray, x: np.ndarray, how: str = "max") -> np.ndarray:
@@ -180,10 +195,14 @@ def activation_max(x_f: np.ndarray, percentile: float | None = None) -> float:
 
 def quantise(layers: list[tuple[np.ndarray, np.ndarray]], calib_obs: np.ndarray,
              inv_in_scale: float | None = None, rounding: str = "gptq", scales: str = "max",
-             act_percentile: float | None = None) -> list[QuantLayer]:
+             act_percentile: float | None = None, grid: list[np.ndarray] | None = None) -> list[QuantLayer]:
     """``layers`` [(w (in, out), b (out,)) float32] and calibration inputs (n, in) -> quantised layers.
     ``inv_in_scale`` fixes the first layer's input scale (shared by the drones of one build);
-    ``scales`` and ``act_percentile``: weight_scales and activation_max."""
+    ``scales`` and ``act_percentile``: weight_scales and activation_max; ``grid`` (rounding "grid"): each
+    layer's recorded weight scales, the weights read exactly and the biases as they are (no correction:
+    the device then runs the bundle's own network, up to int16 activations)."""
+    if (rounding == "grid") != (grid is not None):
+        raise ValueError("rounding 'grid' and a grid go together")
     _check_accumulator(layers)
     x_f = np.asarray(calib_obs, np.float64)                      # the float network's activations
     inv = float(np.float32(inv_in_scale if inv_in_scale is not None else input_inv_scale(calib_obs)))
@@ -192,8 +211,10 @@ def quantise(layers: list[tuple[np.ndarray, np.ndarray]], calib_obs: np.ndarray,
     out = []
     for i, (w, b) in enumerate(layers):
         w64, b64 = w.astype(np.float64), b.astype(np.float64)
-        s_w = weight_scales(w64, x_q * s_in, scales)
-        if rounding == "gptq":
+        s_w = np.asarray(grid[i], np.float64) if grid is not None else weight_scales(w64, x_q * s_in, scales)
+        if grid is not None:
+            wq = on_grid(w64, s_w, i)
+        elif rounding == "gptq":
             wq = _gptq(w64.T, x_q * s_in, s_w)
         else:
             wq = np.clip(np.round(w64 / s_w), -W_MAX, W_MAX).astype(np.int8).T
@@ -202,10 +223,10 @@ def quantise(layers: list[tuple[np.ndarray, np.ndarray]], calib_obs: np.ndarray,
         if i == len(layers) - 1:
             mult = (s_in * s_w).astype(np.float32)
             device = acc.astype(np.float32) * mult
-            b_corr = (z_f - device).mean(axis=0).astype(np.float32)
+            b_corr = (z_f - device).mean(axis=0).astype(np.float32) if grid is None else b.astype(np.float32)
             out.append(QuantLayer(wq, inv, bias=np.zeros(len(mult), np.int64), mult=mult, b=b_corr))
             break
-        b_corr = b64 + (z_f - acc * (s_in * s_w) - b64).mean(axis=0)
+        b_corr = b64 + (z_f - acc * (s_in * s_w) - b64).mean(axis=0) if grid is None else b64
         bias = np.round(b_corr / (s_in * s_w)).astype(np.int64)          # the sums start here
         _check_sum_range(w.shape[0], bias, i)
         acc = acc + bias
@@ -232,9 +253,13 @@ def input_inv_scale(calib_obs: np.ndarray) -> float:
     return float(np.float32(1.0 / s_in)) if s_in > 0 else 1.0
 
 
-def quantise_fleet(nets: dict[int, list], calib_obs: np.ndarray, rounding: str = "gptq") -> dict[int, list[QuantLayer]]:
-    """Every drone's network quantised with one input scale (the observation is shared)."""
+def quantise_fleet(nets: dict[int, list], calib_obs: np.ndarray, rounding: str = "gptq",
+                   grids: dict[int, list] | None = None) -> dict[int, list[QuantLayer]]:
+    """Every drone's network quantised with one input scale (the observation is shared); ``grids``: each
+    drone's recorded weight scales (a fine-tuned bundle), read exactly instead of rounded."""
     inv = input_inv_scale(calib_obs)
+    if grids is not None:
+        return {d: quantise(L, calib_obs, inv, "grid", grid=grids[d]) for d, L in nets.items()}
     return {d: quantise(L, calib_obs, inv, rounding) for d, L in nets.items()}
 
 

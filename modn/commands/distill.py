@@ -14,11 +14,8 @@ import json
 import sys
 from pathlib import Path
 
+from export.quality_gate import MAX_STEPS_RATIO, MAX_SUCCESS_DROP, gate  # noqa: F401  (one gate: students and fine-tunes)
 from mission.errors import InputError
-
-#: the gate: success rate at most this far below the teacher's (absolute), mean steps at most this factor above
-MAX_SUCCESS_DROP = 0.01
-MAX_STEPS_RATIO = 1.01
 
 
 def _hidden(text: str) -> tuple[int, ...]:
@@ -58,13 +55,6 @@ def _check(args) -> None:
         raise InputError(f"--out {out} already exists; pass --force to replace it")
     if Path(args.bundle).resolve() == out.resolve():
         raise InputError("--out must not be the teacher bundle itself")
-
-
-def gate(teacher: dict, student: dict) -> dict:
-    ok_success = student["success_rate"] >= teacher["success_rate"] - MAX_SUCCESS_DROP
-    ok_steps = student["mean_steps"] <= teacher["mean_steps"] * MAX_STEPS_RATIO
-    return {"success_within_1pt": bool(ok_success), "mean_steps_within_1pct": bool(ok_steps),
-            "passed": bool(ok_success and ok_steps)}
 
 
 def run(args) -> int:
