@@ -18,6 +18,7 @@ from pathlib import Path
 
 from mission import Scenario
 from mission.errors import InputError
+from mission.tables import markdown_table
 
 
 @dataclass(frozen=True)
@@ -126,17 +127,18 @@ def markdown(r: dict) -> str:
     m = r["mcu"]
     if "skipped" in m:
         return "\n".join(rows + ["", f"Cortex-M section {m['skipped']}"])
-    rows += ["", "| build | board | flash B | RAM B (data+bss+stack) | instructions / decision | network only | est. µs (CPI 1 / 2) | decisions = host |",
-             "|---|---|---:|---:|---:|---:|---:|---:|"]
+    table = []
     for label, sec in ((m["config"], m), (m["int8"].get("config", "int8"), m["int8"])):
         if "skipped" in sec:
-            rows.append(f"| {label} | - | {sec['skipped']} | | | | | |")
+            table.append([label, "-", sec["skipped"], "", "", "", "", ""])
             continue
         for t in ("cortex-m4", "cortex-m7"):
             b = sec[t]
-            rows.append(f"| {label} | {t} ({b['board']}, {b['mhz']:g} MHz) | {b['flash_bytes']} | {b['ram_bytes']} | "
-                        f"{b['instructions_per_decision']:.0f} | {b['instructions_network_only']:.0f} | "
-                        f"{b['est_us']:.0f} / {b['est_us_cpi2']:.0f} | {b['decide_equal_host_c']} / {b['pairs']} |")
+            table.append([label, f"{t} ({b['board']}, {b['mhz']:g} MHz)", b["flash_bytes"], b["ram_bytes"],
+                          f"{b['instructions_per_decision']:.0f}", f"{b['instructions_network_only']:.0f}",
+                          f"{b['est_us']:.0f} / {b['est_us_cpi2']:.0f}", f"{b['decide_equal_host_c']} / {b['pairs']}"])
+    rows += ["", markdown_table(["build", "board", "flash B", "RAM B (data+bss+stack)", "instructions / decision",
+                                 "network only", "est. µs (CPI 1 / 2)", "decisions = host"], table, align="llrrrrrr")]
     for e in m["energy"]["fc_mcu"]:
         rows.append(f"* {e['part']}: {e['energy_per_decision_uj']:.1f} µJ per decision "
                     f"({e['inference_over_flight_ppm']:.3f} ppm of a step's flight energy). {e['source']}; {e['estimate']}.")

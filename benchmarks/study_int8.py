@@ -33,6 +33,7 @@ from export.targets import int8
 from export.targets.build import CALIBRATION_SEED_OFFSET, CALIBRATION_STATES
 from export.targets.states import sample_world_states
 from mission import Scenario
+from mission.tables import markdown_table
 from onboard.bundle import read_manifest
 from onboard.runtime import load_bundle
 
@@ -206,11 +207,11 @@ def main(argv=None) -> int:
     p.add_argument("--json", type=Path, default=None, help="write every row here")
     a = p.parse_args(argv)
     rows = [r for b in a.bundles for r in study_bundle(b, a.tuned_drones, a.bits)]
-    print("| bundle | hidden | method | drones | states | agreement (all) | agreement (decisive) | flips / pairs | near-ties |")
-    print("|---|---|---|---|---|---:|---:|---:|---:|")
-    for r in rows:
-        print(f"| {Path(r['bundle']).name} | {'x'.join(map(str, r['hidden']))} | {r['method']} | {len(r['drones'])} | "
-              f"{r['states']} | {r['all']:.2%} | {r['decisive']:.2%} | {r['flips']} / {r['pairs']} | {r['near_ties']} |")
+    print(markdown_table(["bundle", "hidden", "method", "drones", "states", "agreement (all)", "agreement (decisive)",
+                          "flips / pairs", "near-ties"],
+                         [[Path(r["bundle"]).name, "x".join(map(str, r["hidden"])), r["method"], len(r["drones"]),
+                           r["states"], f"{r['all']:.2%}", f"{r['decisive']:.2%}", f"{r['flips']} / {r['pairs']}",
+                           r["near_ties"]] for r in rows], align="lllll" + "r" * 4))
     if a.json:
         a.json.write_text(json.dumps(rows, indent=1))
     return 0

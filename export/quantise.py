@@ -122,8 +122,8 @@ def quality(s: Scenario, teacher, rec, dev: dict[int, list], missions: int) -> d
 def _line(agree: dict, qual: dict) -> str:
     t, r, d = qual["teacher"], qual["recorded"], qual["device_int8"]
     o = agree["device_vs_recorded_overall"]
-    return (f"device int8 agrees with the recorded network on {o['agreement']:.2%} of {o['pairs']} held-out pairs "
-            f"({o['flips']} flips; unseen pairs {o['agreement_unseen']:.2%}); teacher {t['success_rate']:.1%} in "
+    return (f"device int8 agrees with the recorded network on {o['agreement']:.3%} of {o['pairs']} held-out pairs "
+            f"({o['flips']} flips; unseen pairs {o['agreement_unseen']:.3%}); teacher {t['success_rate']:.1%} in "
             f"{t['mean_steps']:.2f} steps, recorded {r['success_rate']:.1%} in {r['mean_steps']:.2f}, device "
             f"{d['success_rate']:.1%} in {d['mean_steps']:.2f}, planner {qual['planner']['mean_steps']:.2f}, on "
             f"{qual['missions']} held-out missions")
