@@ -100,6 +100,15 @@ class WorldModel:
         self._tasks_key: tuple | None = None
         self._tasks: tuple[np.ndarray, np.ndarray] | None = None
         self._vehicles: tuple[object, list] | None = None  # (the link's table, its K rows in drone order)
+        # observe's constants: the age limits as _problem compares them, mission.geo.in_grid's fence
+        # (east from -edge - slack to slack, north from -slack to edge + slack) and an unheard row's cell
+        self._p_limit = self.stale_position_s + AGE_TOLERANCE_S
+        self._b_limit = self.stale_battery_s + AGE_TOLERANCE_S
+        slack, edge = scenario.cell_size_m / 2, (scenario.grid_size - 1) * scenario.cell_size_m
+        self._fence = (-edge - slack, slack, -slack, edge + slack)
+        self._unheard_cell = _cell(scenario, 0.0, 0.0)
+        span = range(-(scenario.grid_size - 1), scenario.grid_size)
+        self._move_of = [[_MOVE_FOR[max(-1, min(1, dx)) + 1][max(-1, min(1, dy)) + 1] for dy in span] for dx in span]
 
     def tasks(self, link: Link) -> tuple[np.ndarray, np.ndarray]:
         """Task cells (n_tasks, 2) and remaining lengths from the board; BundleMismatch if they cannot fit."""
@@ -134,10 +143,10 @@ class WorldModel:
     def observe(self, link: Link, now: float) -> WorldState:
         """The state at simulated time ``now``; ``problem`` names why it is unfit, if it is.
 
-        In plain floats, one pass over the fleet: at K = 26 a few dozen numpy calls on 26-element
-        arrays cost more than the arithmetic (docs/security.md, "Latency"). Every value is the
-        one the array version computed (mission.geo.cell_of / in_grid are ned_to_cell /
-        ned_in_grid for one position; tests/onboard/test_latency_world.py compares the two)."""
+        In plain floats, one pass over the fleet with mission.geo.cell_of and in_grid written out
+        (at K = 26 a function call per drone per check is most of the cost; docs/security.md,
+        "Latency"): every value is the one the array version computed, and the first problem in
+        drone order is the one ``_problem`` names (tests/onboard/test_latency_world.py)."""
         s, K = self.s, self.s.n_drones
         problem = None
         try:
@@ -146,47 +155,61 @@ class WorldModel:
             task_xy, remaining, problem = np.zeros((s.n_tasks, 2), np.int64), np.ones(s.n_tasks, np.int64), str(exc)
         if self._vehicles is None or self._vehicles[0] is not link.vehicles:
             self._vehicles = (link.vehicles, [link.vehicles[k + 1] for k in range(K)])
-        inf, finite, full, jpu = math.inf, math.isfinite, s.battery, self._jpu
-        cells, battery, ages, rows = [], [], [], []
-        for v in self._vehicles[1]:
+        inf, full, jpu = math.inf, s.battery, self._jpu
+        c, n = s.cell_size_m, s.grid_size - 1
+        lo_e, hi_e, lo_n, hi_n = self._fence
+        cells, battery, ages = [], [], []
+        bad = None if problem is None else ()  # the first problem's row (() when none is looked for)
+        for k, v in enumerate(self._vehicles[1]):
             p_age = inf if v.position_at is None else now - v.position_at
             b_age = inf if v.battery_at is None else now - v.battery_at
-            heard = finite(p_age) and finite(b_age)
-            north, east = (v.north, v.east) if heard else (0.0, 0.0)
-            cells.append(_cell(s, north, east))
+            if p_age - p_age == 0.0 and b_age - b_age == 0.0:  # both finite (x - x is 0.0 exactly then)
+                north, east = v.north, v.east
+                try:  # mission.geo.cell_of, written out
+                    x, y = round(east / c + n), round(n - north / c)
+                    cell = ((0 if x < 0 else min(x, n)), (0 if y < 0 else min(y, n)))
+                except (ValueError, OverflowError):
+                    cell = _cell(s, north, east)
+                if bad is None and (not (lo_e <= east <= hi_e and lo_n <= north <= hi_n) or (
+                        (not self.peers_may_age or k == self.drone)
+                        and (p_age > self._p_limit or b_age > self._b_limit))):
+                    bad = (k, True, p_age, b_age, north, east)
+            else:
+                cell = self._unheard_cell  # placed at (0, 0) north, east, as the array version does
+                if bad is None:
+                    bad = (k, False, p_age, b_age, 0.0, 0.0)
+            cells.append(cell)
             battery.append(full - v.energy_consumed_hj * 100.0 / jpu)
-            ages.append(max(p_age, b_age))
-            rows.append((heard, p_age, b_age, north, east))
-        if problem is None:
-            problem = self._problem(rows)
+            ages.append(b_age if b_age > p_age else p_age)  # max(p_age, b_age)
+            if k == self.drone:
+                own_b_age = b_age
+        if bad:
+            problem = self._problem(*bad)
         pos = np.array(cells, np.int64).reshape(K, 2)
         last = self._infer_last(cells, task_xy, remaining) if problem is None else self.last_action.copy()
         k = self.drone
-        self._own_battery_age = rows[k][2]
-        ratio, late, extra = self.reserve.bound(now, battery[k], rows[k][2])
+        self._own_battery_age = own_b_age
+        ratio, late, extra = self.reserve.bound(now, battery[k], own_b_age)
         return WorldState(now, task_xy, remaining, pos, np.array(battery, float), last, np.array(ages, float),
                           problem, ratio, late, extra)
 
-    def _problem(self, rows) -> str | None:
-        s = self.s
-        for k, (heard, p_age, b_age, north, east) in enumerate(rows):
-            if not heard:
-                return f"drone {k}: no telemetry yet"
-            if not in_grid(s, north, east):
-                return f"drone {k}: position outside the grid"
-            if self.peers_may_age and k != self.drone:
-                continue
-            if p_age > self.stale_position_s + AGE_TOLERANCE_S:
-                return f"drone {k}: position {p_age:.2f} s old"
-            if b_age > self.stale_battery_s + AGE_TOLERANCE_S:
-                return f"drone {k}: battery {b_age:.2f} s old"
-        return None
+    def _problem(self, k: int, heard: bool, p_age: float, b_age: float, north: float, east: float) -> str:
+        """Why drone ``k``'s row (the first with a problem, in drone order) is unfit to decide on."""
+        if not heard:
+            return f"drone {k}: no telemetry yet"
+        if not in_grid(self.s, north, east):
+            return f"drone {k}: position outside the grid"
+        if p_age > self._p_limit:
+            return f"drone {k}: position {p_age:.2f} s old"
+        return f"drone {k}: battery {b_age:.2f} s old"
 
     def _infer_last(self, cells: list, task_xy: np.ndarray, remaining: np.ndarray) -> np.ndarray:
         if self._prev_cells is None:
             return self.last_action.copy()  # the first decision: everyone's last action is HOVER, as at reset
-        last = [_MOVE_FOR[max(-1, min(1, x - px)) + 1][max(-1, min(1, y - py)) + 1]
-                for (x, y), (px, py) in zip(cells, self._prev_cells)]
+        # MOVE_FOR of the clipped cell change, from a table of every change a grid allows: cells
+        # (observe's and commit's) are always within [0, N - 1], so x - px + N - 1 is in [0, 2N - 2]
+        move, n = self._move_of, self.s.grid_size - 1
+        last = [move[x - px + n][y - py + n] for (x, y), (px, py) in zip(cells, self._prev_cells)]
         fell = remaining < self._prev_remaining
         if fell.any():  # most steps no task progressed: nothing to look for
             # a drone that stayed on a task cell whose remaining units fell has executed there

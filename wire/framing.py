@@ -13,7 +13,7 @@ pymavlink still does the decoding and the CRC (``MAVLink.decode``, with CRC_EXTR
 """
 from __future__ import annotations
 
-from collections import Counter
+from collections import Counter, OrderedDict
 from collections.abc import Callable
 from operator import itemgetter
 from typing import NamedTuple
@@ -38,7 +38,9 @@ DROP_REASONS = ("garbage_bytes", "truncated", "bad_crc", "mavlink1", "unknown_ms
 #: for 26 drones; 4096 (about 4 MB) leaves room for bursts and duplicates, such as a flood's
 #: thousands of frames per datagram burst, which every companion of a simulated fleet reads in turn
 DECODE_CACHE_FRAMES = 4096
-_DECODED: dict[bytes, object] = {}
+#: an OrderedDict: dropping its oldest entry is O(1) (a dict's first entry after many deletions
+#: is found by scanning past them: ~6 us per drop once the cache is full, on every new frame)
+_DECODED: OrderedDict[bytes, object] = OrderedDict()
 
 
 class DecodePlan(NamedTuple):
@@ -95,12 +97,15 @@ def decode(decoder, raw: bytearray):
         raise mavlink.MAVError(f"invalid MAVLink CRC in msgID {msgid}")
     if signature:
         decoder.signing.sig_count += 1
-    payload = bytes(raw[HEADER_LEN_V2:end])
-    if mlen < plan.size:
-        payload += bytes(plan.size - mlen)  # MAVLink 2 truncated the trailing zeros
-    args = list(plan.fields(plan.unpack(payload[:plan.size])))
-    for i in plan.strings:
-        args[i] = args[i].rstrip(b"\x00")
+    if mlen < plan.size:  # MAVLink 2 truncated the trailing zeros
+        values = plan.unpack(bytes(raw[HEADER_LEN_V2:end]) + bytes(plan.size - mlen))
+    else:
+        values = plan.unpack(bytes(raw[HEADER_LEN_V2:HEADER_LEN_V2 + plan.size]))
+    args = plan.fields(values)
+    if plan.strings:
+        args = list(args)
+        for i in plan.strings:
+            args[i] = args[i].rstrip(b"\x00")
     m = plan.cls(*args)
     m._signed = False
     m._msgbuf = raw
@@ -169,7 +174,7 @@ class FrameReader:
                         self.stats["bad_crc"] += 1
                         i += 1
                         continue
-                    self.stats[verdict.value] += 1
+                    self.stats[verdict._value_] += 1  # the counter's name (without Enum's property call)
                     i += flen
                     continue
             try:
@@ -200,7 +205,7 @@ class FrameReader:
                 if not crc_ok(frame):
                     self.stats["bad_crc"] += 1
                     return False, None
-                self.stats[verdict.value] += 1
+                self.stats[verdict._value_] += 1
                 return True, None
         try:
             msg = self._decode(frame)
@@ -223,7 +228,7 @@ class FrameReader:
         if msg is None:
             msg = decode(self._decoder, raw)
             if len(_DECODED) >= DECODE_CACHE_FRAMES:
-                _DECODED.pop(next(iter(_DECODED)))  # the oldest entry: dicts keep insertion order
+                _DECODED.popitem(last=False)  # the oldest entry
             _DECODED[key] = msg
         return msg
 

@@ -31,6 +31,7 @@ TICKS_PER_SECOND = 100_000
 NEW_STREAM_WINDOW = 60 * TICKS_PER_SECOND
 SIGNED_FLAG = mavlink.MAVLINK_IFLAG_SIGNED
 SIGNATURE_LEN = 13  # link id (1), timestamp (6), signature (6)
+_sha256 = hashlib.sha256
 
 
 def signing_timestamp(unix_s: float | None = None) -> int:
@@ -143,7 +144,7 @@ class SignatureChecker:
 
     def verdict(self, frame: bytes, own_timestamp: int) -> Verdict:
         v = self._verdict(frame, own_timestamp)
-        self.counts[v.value] += 1
+        self.counts[v._value_] += 1  # the member's value, without the ``value`` property's Python call
         return v
 
     def check(self, frame: bytes, own_timestamp: int) -> bool:
@@ -153,16 +154,18 @@ class SignatureChecker:
     def _verdict(self, raw: bytes | bytearray, own_timestamp: int) -> Verdict:
         if len(raw) < 12 + SIGNATURE_LEN or raw[0] != mavlink.PROTOCOL_MARKER_V2 or not raw[2] & SIGNED_FLAG:
             return Verdict.UNSIGNED
-        if hashlib.sha256(self.key + bytes(raw[:-6])).digest()[:6] != bytes(raw[-6:]):
+        # one hash of key + frame up to the signature, compared with its 6 bytes (a bytearray's
+        # slice compares with bytes by content)
+        if _sha256(self.key + raw[:-6]).digest()[:6] != raw[-6:]:
             return Verdict.BAD_SIGNATURE
-        link_id = raw[-SIGNATURE_LEN]
         stamp = int.from_bytes(raw[-12:-6], "little")
-        stream = (link_id, raw[5], raw[6])  # link id, source system, source component
+        stream = (raw[-SIGNATURE_LEN], raw[5], raw[6])  # link id, source system, source component
         last = self.streams.get(stream)
         if last is not None and stamp <= last:
             return Verdict.REPLAYED
         if last is None and stamp + NEW_STREAM_WINDOW < own_timestamp:
             return Verdict.STALE
         self.streams[stream] = stamp
-        self.newest = max(self.newest, stamp)
+        if stamp > self.newest:
+            self.newest = stamp
         return Verdict.GOOD

@@ -83,10 +83,11 @@ def test_packed_frames_decode_and_verify():
     (got,) = reader.read(frame, mav.signing.timestamp)
     assert (got.msg.get_type(), got.msg.name, got.msg.value, got.msg.time_boot_ms) == ("NAMED_VALUE_FLOAT", "RESERVE", 2.5, 1234)
 
-def _attrs(m) -> dict:
+def _attrs(m) -> list:
+    """Every attribute of a message and of its header, in order (the order is pymavlink's too)."""
     d = dict(vars(m))
-    d["_header"] = vars(d["_header"])
-    return d
+    d["_header"] = list(vars(d["_header"]).items())
+    return list(d.items())
 
 
 def _outcome(decoder, raw: bytearray):
