@@ -42,10 +42,11 @@ class FineTuneSettings:
     rank_weight: float = 10.0     # of that hinge beside the squared Q error
     val_states: int = 5000        # checkpoint selection (teacher flips), drawn apart from the training states
     every: int = 250              # steps between checkpoint evaluations
+    threads: int = 1              # torch CPU threads (tiny networks; as trainer.hyper's default)
     seed: int = 0
 
     def check(self) -> None:
-        for name in ("states", "round_states", "steps", "batch", "val_states", "every"):
+        for name in ("states", "round_states", "steps", "batch", "val_states", "every", "threads"):
             if getattr(self, name) < 1:
                 raise InputError(f"fine-tune {name} must be >= 1, got {getattr(self, name)}")
         if self.rounds < 0 or self.seed < 0:
@@ -217,6 +218,7 @@ def _start(layers: dict[int, list], calib: np.ndarray, grid: Grid) -> tuple[list
 def fine_tune(s: Scenario, teacher, calib: np.ndarray, cfg: FineTuneSettings = FineTuneSettings(), log=None):
     """(recorded StackedQNet, Grid, record, the training states): the teacher fleet fine-tuned on its int8 grid."""
     cfg.check()
+    torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     gen = torch.Generator().manual_seed(cfg.seed)
     rng = np.random.default_rng([cfg.seed, TRAIN_SEED])
