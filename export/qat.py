@@ -18,6 +18,7 @@ export/quantise.py writes into a bundle, so ONNX, numpy, C and int8 all run it.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -218,6 +219,7 @@ def _start(layers: dict[int, list], calib: np.ndarray, grid: Grid) -> tuple[list
 def fine_tune(s: Scenario, teacher, calib: np.ndarray, cfg: FineTuneSettings = FineTuneSettings(), log=None):
     """(recorded StackedQNet, Grid, record, the training states): the teacher fleet fine-tuned on its int8 grid."""
     cfg.check()
+    t0 = time.perf_counter()
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     gen = torch.Generator().manual_seed(cfg.seed)
@@ -241,7 +243,7 @@ def fine_tune(s: Scenario, teacher, calib: np.ndarray, cfg: FineTuneSettings = F
             data.append(visited_states_of(s, cfg.round_states, rng, to_qnet(net)))
     record = {"settings": asdict(cfg), "rounds": history, "method": "straight-through int8 weights (per-channel "
               "scales fixed), int16 fake-quantised activations, from GPTQ; loss: squared Q error + hinge on the "
-              "teacher's greedy action"}
+              "teacher's greedy action", "seconds": round(time.perf_counter() - t0, 1)}
     return to_qnet(net), grid, record, np.concatenate(data)
 
 
