@@ -93,6 +93,13 @@ def _half(per_drone: np.ndarray, drones, zero: np.ndarray | None = None) -> np.n
     return acc
 
 
+@lru_cache(maxsize=16)
+def _check_order(n: int) -> tuple[int, ...]:
+    """The task sets other than all tasks, smallest first (measured: the single tasks cut the most pairs soonest)."""
+    full = (1 << n) - 1
+    return tuple(sorted(range(1, full), key=lambda q: (bin(q).count("1"), q)))
+
+
 def _first_makespan(start: np.ndarray, demand: np.ndarray, members) -> int:
     """The least T that meets every task set Q on its own, each drone flying straight to Q's
     nearest task: sum_k max(0, T - min_{j in Q} d_kj) >= L(Q). A lower bound of the makespan."""
@@ -133,11 +140,16 @@ def solve_state(s: Scenario, drone_xy: np.ndarray, task_xy: np.ndarray, remainin
     while True:
         cap = np.maximum(0, T - D).astype(np.int16)                 # (K, S)
         a, b = _half(cap[..., None] * meets, left), _half(cap[..., None] * meets, right)
-        # the all-tasks set first (one number per pair), then every set on the pairs that pass it
+        # the all-tasks set first (one number per pair), then one set at a time on the pairs still
+        # standing (most fail early, so this touches far fewer elements than all sets on all pairs)
         i, j = np.nonzero(a[:, None, full] + b[None, :, full] >= demand[full])
-        ok = ((a[i] + b[j]) >= demand).all(axis=1)
-        if ok.any():
-            cand = (i * len(b) + j)[ok]
+        for q in _check_order(n):
+            if not len(i):
+                break
+            keep = a[i, q] + b[j, q] >= demand[q]
+            i, j = i[keep], j[keep]
+        if len(i):
+            cand = i * len(b) + j
             best = int(cand[np.argmin(route[cand])])
             break
         T += 1
@@ -161,27 +173,39 @@ class OptimumExpert:
     def __init__(self, s: Scenario):
         check_expert(s)
         self.s = s
-        self._cache: dict[bytes, np.ndarray] = {}
+        self._cache: dict[bytes, tuple[int, np.ndarray]] = {}
         self.solves = 0  # distinct states solved (the expert's cost, counted)
 
-    def first_tasks(self, env: MissionEnv) -> np.ndarray:
-        """(E, K) task each drone heads for (-1: home)."""
-        out = np.empty((env.num_envs, self.s.n_drones), np.int64)
-        cell, task_xy, rem = env.cell, env.task_xy, env.remaining
-        for e in range(env.num_envs):
+    def solve_many(self, cell: np.ndarray, pos: np.ndarray, task_xy: np.ndarray, rem: np.ndarray):
+        """(E,) optimal makespan left and (E, K) task each drone heads for (-1: home), from the
+        arrays of a MissionEnv's state (cell, pos, task_xy, remaining)."""
+        left = np.empty(len(cell), np.int64)
+        out = np.empty((len(cell), self.s.n_drones), np.int64)
+        for e in range(len(cell)):
             key = cell[e].tobytes() + task_xy[e].tobytes() + rem[e].tobytes()
             hit = self._cache.get(key)
             if hit is None:
-                hit = solve_state(self.s, env.pos[e], task_xy[e], rem[e])[1]
+                hit = solve_state(self.s, pos[e], task_xy[e], rem[e])
                 self._cache[key] = hit
                 self.solves += 1
-            out[e] = hit
-        return out
+            left[e], out[e] = hit
+        return left, out
 
-    def actions(self, env: MissionEnv) -> np.ndarray:
-        first = self.first_tasks(env)
+    def first_tasks(self, env: MissionEnv) -> tuple[np.ndarray, np.ndarray]:
+        return self.solve_many(env.cell, env.pos, env.task_xy, env.remaining)
+
+    def actions_to(self, env: MissionEnv, first: np.ndarray) -> np.ndarray:
+        """(E, K) actions: towards (then execute) each drone's first task, home where it has none."""
         pos = env.pos
         goal = np.take_along_axis(env.task_xy, np.maximum(first, 0)[..., None].repeat(2, axis=-1), axis=1)
         there = np.all(pos == goal, axis=-1)
         act = np.where(there, int(Action.EXECUTE), step_towards(pos, goal))
         return np.where(first >= 0, act, self.s.home_actions[env.cell])
+
+    def label(self, env: MissionEnv) -> tuple[np.ndarray, np.ndarray]:
+        """(E,) optimal makespan left from each mission's state and (E, K) the expert's actions."""
+        left, first = self.first_tasks(env)
+        return left, self.actions_to(env, first)
+
+    def actions(self, env: MissionEnv) -> np.ndarray:
+        return self.label(env)[1]

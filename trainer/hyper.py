@@ -24,6 +24,7 @@ from mission.errors import InputError
 AUGMENT = ("off", "tasks", "mirror", "both", "auto")
 METHODS = ("dqn", "dagger")
 EXPERTS = ("optimum", "planner")
+TIES = ("expert", "learner")
 PRECISIONS = ("fp32", "bf16")
 
 
@@ -42,6 +43,15 @@ class Hyper:
                                 "scenarios) or planner (any scenario, at best the planner's steps)")
     expert_decay: float = _h(20_000.0, "dagger: collected transitions over which the share of drone steps the expert "
                                        "flies falls linearly from 1 to 0 (the networks fly the rest)")
+    ties: str = _h("expert", "dagger: which optimal joint action labels a state where several tie: expert (the expert's "
+                             "fixed pick) or learner (the networks' own greedy joint action wherever the optimum "
+                             "left fell by one after it; the expert's pick elsewhere; optimum expert only)")
+    expert_workers: int = _h(0, "dagger: processes that run the optimum expert's solves beside the gradient steps "
+                                "(0 = in the trainer's own process; the labels, and so the run, are the same)")
+    ema: float = _h(0.0, "dagger: the networks handed out (validated, exported) are a running average of the trained "
+                         "ones, updated by this decay per gradient step (0 = off: the trained networks themselves)")
+    greedy_envs: int = _h(0, "dagger: how many of the E missions are flown without exploration (the expert's share "
+                             "still applies), so the states of the greedy networks' own rare loops get labelled")
     num_envs: int = _h(1, "E: parallel missions collected in one vectorised step")
     replay_ratio: float = _h(1.0, "gradient steps per collected transition (1 with E=1 is the paper's loop)")
     gamma: float = _h(0.9, "discount factor")
@@ -110,6 +120,14 @@ class Hyper:
             fail("method", f"must be one of {', '.join(METHODS)}")
         if self.expert not in EXPERTS:
             fail("expert", f"must be one of {', '.join(EXPERTS)}")
+        if isinstance(self.expert_workers, bool) or self.expert_workers not in (0, 1):
+            fail("expert_workers", "must be 0 or 1")
+        if isinstance(self.greedy_envs, bool) or not isinstance(self.greedy_envs, int) or not 0 <= self.greedy_envs <= self.num_envs:
+            fail("greedy_envs", f"must be an integer in [0, num-envs = {self.num_envs}]")
+        if not 0 <= self.ema < 1:
+            fail("ema", "must be in [0, 1)")
+        if self.ties not in TIES:
+            fail("ties", f"must be one of {', '.join(TIES)}")
         if not self.expert_decay >= 0:
             fail("expert_decay", "must be >= 0")
         if self.augment not in AUGMENT:
@@ -174,7 +192,8 @@ PROFILES["wide"] = dataclasses.replace(PROFILES["fast"], hidden=(128, 128), batc
 PROFILES["imitate"] = dataclasses.replace(PROFILES["fast"], method="dagger", expert="optimum", replay_ratio=0.25,
                                           hidden=(128, 128), eps_start=0.05, eps_decay=0.0, eps_floor=0.05,
                                           buffer_size=200_000, augment="off", lr_half_life=150_000.0,
-                                          eval_missions=200)
+                                          eval_missions=200, ties="learner", ema=0.999, greedy_envs=4,
+                                          expert_workers=1)
 #: the profile of modn train when --profile is not given
 DEFAULT_PROFILE = "imitate"
 

@@ -22,6 +22,7 @@ bit for bit (the expert's cache is not state: its answers are a function of the 
 from __future__ import annotations
 
 import json
+import weakref
 
 import numpy as np
 import torch
@@ -30,6 +31,7 @@ from mission import N_ACTIONS, MissionEnv, Scenario
 from mission.baselines import planner_policy
 from mission.errors import InputError
 
+from .expert_worker import ExpertLabeller
 from .dqn import decay_lr, env_state, learn_due, load_env_state
 from .hyper import Hyper
 from .qnet import StackedQNet
@@ -43,8 +45,9 @@ class PlannerExpert:
     def __init__(self, s: Scenario):
         self.solves = 0
 
-    def actions(self, env: MissionEnv) -> np.ndarray:
-        return planner_policy(env)
+    def label(self, env: MissionEnv) -> tuple[np.ndarray, np.ndarray]:
+        """No optimum left is known (-1): the learner's own actions are never proven optimal."""
+        return np.full(env.num_envs, -1, np.int64), planner_policy(env)
 
 
 def make_expert(s: Scenario, name: str):
@@ -67,11 +70,13 @@ class Demonstrations:
         self.labels = np.zeros((capacity, n_drones), np.int64)
         self.pos = self.size = 0
 
-    def add(self, obs: np.ndarray, labels: np.ndarray) -> None:
+    def add(self, obs: np.ndarray, labels: np.ndarray) -> np.ndarray:
+        """Store the rows; returns where they went (a later step may relabel them)."""
         idx = (self.pos + np.arange(len(obs))) % self.capacity
         self.obs[idx], self.labels[idx] = obs, labels
         self.pos = int((self.pos + len(obs)) % self.capacity)
         self.size = int(min(self.size + len(obs), self.capacity))
+        return idx
 
     def sample(self, batch: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         idx = rng.integers(0, self.size, size=batch)
@@ -100,18 +105,26 @@ class ImitationTrainer:
     def __init__(self, scenario: Scenario, hyper: Hyper):
         self.scenario, self.hyper = scenario, hyper
         self.expert = make_expert(scenario, hyper.expert)  # before any work: a refusal writes nothing
+        self.labeller = ExpertLabeller(scenario, self.expert, hyper.expert_workers)
+        weakref.finalize(self, self.labeller.close)
         torch.set_num_threads(hyper.threads)
         torch.manual_seed(hyper.seed)
         self.env = MissionEnv(scenario, num_envs=hyper.num_envs)
         K, obs = scenario.n_drones, self.env.obs_size
-        self.policy = StackedQNet(K, obs, hyper.hidden)
-        self.optimizer = torch.optim.Adam(self.policy.optimizer_parameters(), lr=hyper.lr, fused=True)
+        self.online = StackedQNet(K, obs, hyper.hidden)  # the networks the gradient steps train
+        self.optimizer = torch.optim.Adam(self.online.optimizer_parameters(), lr=hyper.lr, fused=True)
+        # the networks handed out (validated, exported, flown): the online ones, or their running average
+        self.policy = self.online if not hyper.ema else StackedQNet(K, obs, hyper.hidden).requires_grad_(False)
+        if hyper.ema:
+            self.policy.load_state_dict(self.online.state_dict())
         self.data = Demonstrations(hyper.buffer_size, obs, K)
         self.rng = np.random.default_rng([hyper.seed, 1])
         self.obs, _ = self.env.reset(seed=hyper.seed)
         self.transitions = self.updates = self.episodes = 0
         self.update_credit = 0.0
         self.last_loss = float("nan")
+        self.pending: dict[str, np.ndarray] | None = None  # last step's rows, awaiting the optimum left after it
+        self.relabelled = 0
 
     @property
     def epsilon(self) -> float:
@@ -123,49 +136,85 @@ class ImitationTrainer:
         d = self.hyper.expert_decay
         return max(0.0, 1.0 - self.transitions / d) if d > 0 else 0.0
 
-    def act(self, obs: np.ndarray, expert: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
+    def act(self, obs: np.ndarray, expert: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(the actions flown, the networks' greedy actions), both (E, K)."""
+        with torch.no_grad():  # the networks handed out fly, so the states labelled are the ones they reach
             greedy = self.policy(torch.from_numpy(obs)).argmax(dim=2).T.numpy()
         E, K = greedy.shape
         u = self.rng.random((E, K))
         random = self.rng.integers(0, N_ACTIONS, (E, K))
-        beta, eps = self.beta, self.epsilon
-        return np.where(u < beta, expert, np.where(u < beta + (1 - beta) * eps, random, greedy))
+        beta = self.beta
+        # the first greedy_envs missions never explore: a loop the greedy networks fall into lasts there,
+        # so its states are labelled many times over instead of being broken by a random step
+        eps = np.where(np.arange(E) < self.hyper.greedy_envs, 0.0, self.epsilon)[:, None]
+        return np.where(u < beta, expert, np.where(u < beta + (1 - beta) * eps, random, greedy)), greedy
+
+    def settle(self, left_now: np.ndarray) -> None:
+        """Learner tie-break: where the networks' own greedy joint action was flown last step and the
+        optimum left fell by exactly one (or the mission ended on its last optimal step), that joint
+        action starts an optimal schedule too, and becomes the rows' label instead of the expert's
+        arbitrary pick among the ties (docs/trainer.md, "Learning from the optimum")."""
+        p, self.pending = self.pending, None
+        if p is None:
+            return
+        before = p["left"]
+        proven = np.where(p["ended"], p["terminated"] & (before == 1), left_now == before - 1)
+        own = p["flew_greedy"] & proven & (before > 0)
+        if own.any():
+            self.data.labels[p["rows"][own]] = p["greedy"][own]
+            self.relabelled += int(own.sum())
+
+    def remember(self, rows, left, actions, greedy, terminated, info) -> None:
+        """What settle() needs at the next step to judge the joint actions just flown."""
+        self.pending = None if self.hyper.ties != "learner" else {
+            "rows": rows, "left": left, "greedy": greedy, "flew_greedy": (actions == greedy).all(axis=1),
+            "ended": info["ended"].copy(), "terminated": np.asarray(terminated).copy()}
 
     def learn(self) -> float:
         obs, labels = self.data.sample(self.hyper.batch_size, self.rng)
-        loss = imitation_loss(self.policy, torch.from_numpy(obs), torch.from_numpy(labels))
+        loss = imitation_loss(self.online, torch.from_numpy(obs), torch.from_numpy(labels))
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        self.policy.share_first_grad()
+        self.online.share_first_grad()
         decay_lr(self.optimizer, self.hyper, self.transitions)
         self.optimizer.step()
+        if self.hyper.ema:  # Polyak average: the greedy choices of a snapshot jitter less than the online nets'
+            with torch.no_grad():
+                torch._foreach_lerp_(self.policy.optimizer_parameters(), self.online.optimizer_parameters(),
+                                     1.0 - self.hyper.ema)
         self.updates += 1
         return float(loss.detach()) / self.scenario.n_drones
 
     def step(self) -> dict:
         """Label, act, aggregate, learn; returns the env's info (ended missions etc.)."""
         h = self.hyper
-        expert = self.expert.actions(self.env)
-        self.data.add(self.obs, expert)
-        actions = self.act(self.obs, expert)
-        self.obs, _, _, _, info = self.env.step(actions)
-        self.transitions += self.env.num_envs
-        self.episodes += int(info["ended"].sum())
+        self.labeller.submit(self.env)  # the expert solves (in its own process) while the networks learn
         if self.data.size > h.learning_starts:
             learn_due(self)
+        left, expert = self.labeller.label(self.env)
+        self.settle(left)
+        rows = self.data.add(self.obs, expert)
+        actions, greedy = self.act(self.obs, expert)
+        self.obs, _, terminated, _, info = self.env.step(actions)
+        self.remember(rows, left, actions, greedy, terminated, info)
+        self.transitions += self.env.num_envs
+        self.episodes += int(info["ended"].sum())
         return info
 
     # -------------------------------------------------------------- checkpoint
     def state(self) -> dict:
         return {"optimizer": self.optimizer.state_dict(), "demonstrations": self.data.state(),
                 "rng": json.dumps(self.rng.bit_generator.state), "torch_rng": torch.get_rng_state(),
-                "env": env_state(self.env),
+                "env": env_state(self.env), "pending": _pending_state(self.pending),
+                "online": {k: v.detach().clone() for k, v in self.online.state_dict().items()},
                 "counters": {"transitions": self.transitions, "updates": self.updates, "episodes": self.episodes,
-                             "update_credit": self.update_credit, "last_loss": self.last_loss}}
+                             "update_credit": self.update_credit, "last_loss": self.last_loss,
+                             "relabelled": self.relabelled}}
 
     def load_state(self, policy_state: dict, st: dict) -> None:
         self.policy.load_state_dict(policy_state)
+        if self.hyper.ema:
+            self.online.load_state_dict(st["online"])
         self.optimizer.load_state_dict(st["optimizer"])
         self.data.load_state(st["demonstrations"])
         self.rng.bit_generator.state = json.loads(st["rng"])
@@ -175,3 +224,10 @@ class ImitationTrainer:
         c = st["counters"]
         self.transitions, self.updates, self.episodes = int(c["transitions"]), int(c["updates"]), int(c["episodes"])
         self.update_credit, self.last_loss = float(c["update_credit"]), float(c["last_loss"])
+        self.relabelled = int(c.get("relabelled", 0))
+        p = st.get("pending")
+        self.pending = None if p is None else {k: v.numpy().copy() for k, v in p.items()}
+
+
+def _pending_state(p: dict | None) -> dict | None:
+    return None if p is None else {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in p.items()}

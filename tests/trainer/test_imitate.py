@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from mission import presets
+from mission import MissionEnv, presets
 from mission.errors import InputError
 from trainer.checkpoint import load_checkpoint
 from trainer.hyper import PROFILES
@@ -36,6 +36,47 @@ def test_labels_are_the_experts_and_the_expert_share_falls_to_zero():
     np.testing.assert_array_equal(tr.data.labels[:4], expert)  # the state before the step, the expert's actions
     tr.transitions = 400
     assert tr.beta == 0.0
+
+
+def test_learner_ties_relabel_only_joint_actions_proven_optimal():
+    """A row keeps the expert's label unless the networks' own greedy joint action was flown from it
+    and the optimum left then fell by exactly one: every label is an optimal joint first action."""
+    from mission.expert import OptimumExpert
+
+    s = presets.get("paper-random")
+    h = dataclasses.replace(HYPER, ties="learner", eps_start=0.1, eps_floor=0.1, ema=0.0, expert_workers=0,
+                            num_envs=8, hidden=(64, 64))
+    tr = ImitationTrainer(s, h)
+    while tr.transitions < 3000:  # long enough that the networks' greedy choices are often optimal
+        tr.step()
+    seen = []
+    for _ in range(40):
+        seen.append((tr.env.get_state(), tr.data.pos))
+        tr.step()
+    tr.step()  # settles the last rows
+    assert tr.relabelled > 0
+    env, expert, own = MissionEnv(s, num_envs=h.num_envs, autoreset=False), OptimumExpert(s), 0
+    for state, pos in seen:
+        rows = pos + np.arange(h.num_envs)
+        env.set_state(state)
+        before, theirs = expert.label(env)
+        _, _, done, _, _ = env.step(tr.data.labels[rows])
+        after = np.where(done, 0, expert.label(env)[0])
+        np.testing.assert_array_equal(after, before - 1)  # the optimum left fell by one: an optimal action
+        own += int((tr.data.labels[rows] != theirs).any(axis=1).sum())
+    assert own > 0  # some labels are the learner's own pick among the ties, not the expert's
+
+
+def test_the_expert_process_changes_nothing_but_the_wall_time():
+    h = dataclasses.replace(HYPER, ties="learner", ema=0.9)
+    a, b = (ImitationTrainer(presets.get("paper-random"), dataclasses.replace(h, expert_workers=w)) for w in (0, 1))
+    assert a.labeller.proc is None and b.labeller.proc is not None
+    for _ in range(40):
+        a.step(), b.step()
+    for k, v in a.policy.state_dict().items():
+        torch.testing.assert_close(v, b.policy.state_dict()[k], rtol=0, atol=0)
+    np.testing.assert_array_equal(a.data.labels, b.data.labels)
+    b.labeller.close()
 
 
 def test_demonstrations_ring_wraps_and_round_trips():
