@@ -37,7 +37,7 @@ def add_arguments(p) -> None:
                    help="generate drone K's network only (default: the whole fleet)")
     p.add_argument("--int8-min-agreement", type=float, default=None, metavar="X",
                    help="int8 gate: least share of (state, drone) pairs whose greedy action equals float32's "
-                        "(default: 0.995; recorded in the manifest)")
+                        "(default: 0.995, or 0.999 for a bundle written by `modn quantise`; recorded in the manifest)")
     p.add_argument("--int8-weights", choices=("wide", "packed"), default="wide",
                    help="int8 weight layout: int16 pairs for one SMLAD per two multiply-adds, or packed bytes "
                         "(half the flash, SXTB16 first; default: wide)")

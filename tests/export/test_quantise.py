@@ -218,3 +218,16 @@ def test_the_fine_tunes_forward_is_the_device_arithmetic(tmp_path):
     scale = max(1.0, float(np.abs(q_dev).max()))
     assert np.abs(q_fake - q_dev).max() <= 2e-3 * scale   # int16 rounding of the activations only
     assert (q_fake.argmax(-1) == q_dev.argmax(-1)).mean() >= 0.99
+
+
+@shares_the_teacher
+def test_a_plain_bundle_under_the_int8_bar_is_pointed_to_modn_quantise(teacher, tmp_path, monkeypatch, capsys):
+    # every weight rounded to 0: the int8 network's choice no longer depends on the state, far under the bar
+    monkeypatch.setattr(int8, "_gptq", lambda w, x, s_w: np.zeros(w.shape, np.int8))
+    out = tmp_path / "never"
+    with pytest.raises(SystemExit) as exit_:
+        main(["export", str(teacher), "--target", "c", "--quant", "int8", "--drone", "0", "--out", str(out),
+              "--target-states", "200"])
+    err = capsys.readouterr().err.strip()
+    assert exit_.value.code == 2 and "modn quantise BUNDLE --out QBUNDLE" in err and len(err.splitlines()) == 1
+    assert not out.exists() and not list(tmp_path.iterdir())
