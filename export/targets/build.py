@@ -99,6 +99,16 @@ def recorded_grid(manifest: dict[str, Any], drones) -> dict[int, list] | None:
     return grid
 
 
+def _int8_bar(given: float | None, grid) -> float:
+    """--int8-min-agreement, else the default: 99.5 % after the fact, 99.9 % for a fine-tuned bundle (its
+    policy is the device's network)."""
+    if given is not None:
+        return given
+    from .c_parity import INT8_MIN_AGREEMENT
+
+    return INT8_MIN_AGREEMENT if grid is None else GRID_MIN_AGREEMENT
+
+
 def _generate_c(s: Scenario, rt, drones, quant: str, margin: float, note: str, stage: Path, seed: int,
                 n_states: int, min_agreement: float, weights: str = "wide", grid=None) -> dict[str, Any]:
     from .c_parity import c_parity
@@ -170,10 +180,7 @@ def export_target(src, out, target: str, quant: str = "float32", drone: int | No
             raise InputError(f"--drone must be in [0, {s.n_drones - 1}] for this bundle, got {drone}")
         drones = tuple(range(s.n_drones)) if drone is None else (int(drone),)
         grid = recorded_grid(manifest, drones) if quant == "int8" else None
-        if int8_min_agreement is None:  # a fine-tuned bundle's policy is the device's network: the issue's bar
-            from .c_parity import INT8_MIN_AGREEMENT
-
-            int8_min_agreement = INT8_MIN_AGREEMENT if grid is None else GRID_MIN_AGREEMENT
+        int8_min_agreement = _int8_bar(int8_min_agreement, grid)
         margin = default_margin(s)
         note = f"scenario {s.name}, weights.npz sha256 {manifest['files']['weights.npz']['sha256'][:16]}"
         if target == "c":
