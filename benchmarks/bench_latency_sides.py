@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mission.tables import markdown_table
+
 #: issue 27: signed p99 at most this (ms), and signing + checks cost at most this share of the p99
 TARGET_P99_MS, TARGET_COST = 0.5, 0.10
 
@@ -48,32 +50,31 @@ def _pool(runs: list[dict], key: str) -> dict:
 
 
 def _table(pooled: dict, scenarios) -> str:
-    out = ["| scenario | K | links | before: wall p50 ms | p99 ms | CPU p99 ms | fleet parse p50 ms | "
-           "after: wall p50 ms | p99 ms | CPU p99 ms | command out p50 / p99 ms | fleet parse p50 ms | "
-           "p99 after / before | after p99 <= 0.5 ms |",
-           "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+    headers = ["scenario", "K", "links", "before: wall p50 ms", "p99 ms", "CPU p99 ms", "fleet parse p50 ms",
+               "after: wall p50 ms", "p99 ms", "CPU p99 ms", "command out p50 / p99 ms", "fleet parse p50 ms",
+               "p99 after / before", "after p99 <= 0.5 ms"]
+    rows = []
     for n in scenarios:
         for key in ("unsigned", "signed"):
             b, a = pooled["before", n, key], pooled["after", n, key]
             met = "met" if a["p99"] <= TARGET_P99_MS else f"missed by {a['p99'] - TARGET_P99_MS:.3f} ms"
-            out.append(f"| {n} | {a['drones']} | {key} | {b['p50']:.3f} | {b['p99']:.3f} | {b['cpu_p99']:.3f} | "
-                       f"{b['fleet_p50']:.3f} | {a['p50']:.3f} | {a['p99']:.3f} | {a['cpu_p99']:.3f} | "
-                       f"{a['cmd_p50']:.3f} / {a['cmd_p99']:.3f} | {a['fleet_p50']:.3f} | {a['p99'] / b['p99']:.2f} | "
-                       f"{met if key == 'signed' else '-'} |")
-    return "\n".join(out)
+            rows.append([n, a["drones"], key, *(f"{b[k]:.3f}" for k in ("p50", "p99", "cpu_p99", "fleet_p50")),
+                         *(f"{a[k]:.3f}" for k in ("p50", "p99", "cpu_p99")), f"{a['cmd_p50']:.3f} / {a['cmd_p99']:.3f}",
+                         f"{a['fleet_p50']:.3f}", f"{a['p99'] / b['p99']:.2f}", met if key == "signed" else "-"])
+    return markdown_table(headers, rows, align="lrl" + "r" * 10 + "l")
 
 
 def _cost_table(pooled: dict, scenarios) -> str:
-    out = ["| scenario | K | side | signing + checks cost: wall p50 | wall p99 | CPU p50 | CPU p99 | <= 10 % of the p99 |",
-           "|---|---:|---|---:|---:|---:|---:|---|"]
+    headers = ["scenario", "K", "side", "signing + checks cost: wall p50", "wall p99", "CPU p50", "CPU p99",
+               "<= 10 % of the p99"]
+    rows = []
     for n in scenarios:
         for side in ("before", "after"):
             u, g = pooled[side, n, "unsigned"], pooled[side, n, "signed"]
             c = {k: (g[k] - u[k]) / u[k] * 100 for k in ("p50", "p99", "cpu_p50", "cpu_p99")}
             met = "met" if c["p99"] <= TARGET_COST * 100 else f"missed by {c['p99'] - TARGET_COST * 100:.1f} points"
-            out.append(f"| {n} | {u['drones']} | {side} | {c['p50']:+.1f} % | {c['p99']:+.1f} % | {c['cpu_p50']:+.1f} % | "
-                       f"{c['cpu_p99']:+.1f} % | {met} |")
-    return "\n".join(out)
+            rows.append([n, u["drones"], side, *(f"{c[k]:+.1f} %" for k in ("p50", "p99", "cpu_p50", "cpu_p99")), met])
+    return markdown_table(headers, rows, align="lrl" + "r" * 4 + "l")
 
 
 def against_main(args, script: Path) -> int:

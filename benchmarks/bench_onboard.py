@@ -39,6 +39,7 @@ from pymavlink.dialects.v20 import common as M
 
 from mission.encoder import encode
 from mission.geo import cell_to_ned
+from mission.tables import markdown_table
 from onboard.clock import SimClock
 from onboard.link import Link
 from onboard.loop import Agent, AgentConfig, Phase
@@ -323,43 +324,37 @@ def select_ready(sock) -> bool:
 
 def table(rows: list[dict]) -> str:
     names = list(rows[0]["stages"])
-    out = ["| scenario | drones | obs | frames in | p50 ms | p90 ms | p99 ms | max ms | p99 / 2 ms budget | "
-           + " | ".join(f"{n} (p50 ms)" for n in names) + " |",
-           "|---|---:|---:|---:|---:|---:|---:|---:|---:|" + "---:|" * len(names)]
-    for r in rows:
-        out.append(f"| {r['scenario']} | {r['drones']} | {r['obs']} | {r['frames']} | {r['p50']:.3f} | {r['p90']:.3f} | "
-                   f"{r['p99']:.3f} | {r['max']:.3f} | {r['p99'] / 2.0:.2f} | "
-                   + " | ".join(f"{r['stages'][n]:.4f}" for n in names) + " |")
-    return "\n".join(out)
+    headers = ["scenario", "drones", "obs", "frames in", "p50 ms", "p90 ms", "p99 ms", "max ms", "p99 / 2 ms budget",
+               *(f"{n} (p50 ms)" for n in names)]
+    return markdown_table(headers, [
+        [r["scenario"], r["drones"], r["obs"], r["frames"], f"{r['p50']:.3f}", f"{r['p90']:.3f}", f"{r['p99']:.3f}",
+         f"{r['max']:.3f}", f"{r['p99'] / 2.0:.2f}", *(f"{r['stages'][n]:.4f}" for n in names)] for r in rows])
 
 
 def side_by_side(pairs) -> str:
-    out = ["| scenario | drones | radio: frames in | wall p50 ms | wall p99 ms | CPU p50 ms | CPU p99 ms | "
-           "autopilot+fleet: frames in | wall p50 ms | wall p99 ms | CPU p50 ms | CPU p99 ms | CPU p99 ratio (new / radio) "
-           "| fleet frames per step | fleet parse per step (p50 ms) |",
-           "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    for r, a in pairs:
-        out.append(f"| {r['scenario']} | {r['drones']} | {r['frames']} | {r['p50']:.3f} | {r['p99']:.3f} | "
-                   f"{r['cpu_p50']:.3f} | {r['cpu_p99']:.3f} | "
-                   f"{a['frames']} | {a['p50']:.3f} | {a['p99']:.3f} | {a['cpu_p50']:.3f} | {a['cpu_p99']:.3f} | "
-                   f"{a['cpu_p99'] / r['cpu_p99']:.2f} | {a['fleet_frames']} | {a['fleet_p50']:.3f} |")
-    return "\n".join(out)
+    headers = ["scenario", "drones", "radio: frames in", "wall p50 ms", "wall p99 ms", "CPU p50 ms", "CPU p99 ms",
+               "autopilot+fleet: frames in", "wall p50 ms", "wall p99 ms", "CPU p50 ms", "CPU p99 ms",
+               "CPU p99 ratio (new / radio)", "fleet frames per step", "fleet parse per step (p50 ms)"]
+    return markdown_table(headers, [
+        [r["scenario"], r["drones"], r["frames"], f"{r['p50']:.3f}", f"{r['p99']:.3f}", f"{r['cpu_p50']:.3f}",
+         f"{r['cpu_p99']:.3f}", a["frames"], f"{a['p50']:.3f}", f"{a['p99']:.3f}", f"{a['cpu_p50']:.3f}",
+         f"{a['cpu_p99']:.3f}", f"{a['cpu_p99'] / r['cpu_p99']:.2f}", a["fleet_frames"], f"{a['fleet_p50']:.3f}"]
+        for r, a in pairs])
 
 
 def signed_side_by_side(pairs) -> str:
     """Unsigned and signed autopilot+fleet runs of one scenario, interleaved in one process."""
-    out = ["| scenario | drones | unsigned wall p50 ms | wall p99 ms | CPU p50 ms | CPU p99 ms | fleet parse p50 ms | "
-           "signed wall p50 ms | wall p99 ms | CPU p50 ms | CPU p99 ms | fleet parse p50 ms | "
-           "signing + checks: CPU p50 / p99 cost | frames refused (signed run) |",
-           "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+    headers = ["scenario", "drones", "unsigned wall p50 ms", "wall p99 ms", "CPU p50 ms", "CPU p99 ms",
+               "fleet parse p50 ms", "signed wall p50 ms", "wall p99 ms", "CPU p50 ms", "CPU p99 ms",
+               "fleet parse p50 ms", "signing + checks: CPU p50 / p99 cost", "frames refused (signed run)"]
+    rows = []
     for u, g in pairs:
         c50 = (g["cpu_p50"] - u["cpu_p50"]) / u["cpu_p50"] * 100
         c99 = (g["cpu_p99"] - u["cpu_p99"]) / u["cpu_p99"] * 100
-        out.append(f"| {u['scenario']} | {u['drones']} | {u['p50']:.3f} | {u['p99']:.3f} | {u['cpu_p50']:.3f} | "
-                   f"{u['cpu_p99']:.3f} | {u['fleet_p50']:.3f} | {g['p50']:.3f} | {g['p99']:.3f} | "
-                   f"{g['cpu_p50']:.3f} | {g['cpu_p99']:.3f} | {g['fleet_p50']:.3f} | {c50:+.1f} % / {c99:+.1f} % | "
-                   f"{g['refused'] or 'none'} |")
-    return "\n".join(out)
+        rows.append([u["scenario"], u["drones"], *(f"{x[k]:.3f}" for x in (u, g) for k in
+                                                   ("p50", "p99", "cpu_p50", "cpu_p99", "fleet_p50")),
+                     f"{c50:+.1f} % / {c99:+.1f} %", g["refused"] or "none"])
+    return markdown_table(headers, rows, align="l" + "r" * 12 + "l")
 
 
 def main() -> int:

@@ -3,12 +3,14 @@
 same function on a state rebuilt from a tlog, so a replay cannot drift from what flew."""
 from __future__ import annotations
 
+from functools import lru_cache
+from math import isfinite
 from typing import NamedTuple
 
 import numpy as np
 
 from mission import Action, Scenario
-from mission.encoder import encode
+from mission.encoder import _scales, encode
 from wire.fleetnet import HOLD_ACTION, PARK_ACTION
 
 from .shield import Shield, Verdict
@@ -23,20 +25,52 @@ class Decision(NamedTuple):
     why: str               # 'hold', 'non-finite', 'park' or 'policy'
 
 
+@lru_cache(maxsize=64)
+def _plain_scales(s: Scenario) -> tuple[list, list] | None:
+    """mission.encoder's one-multiply scales of one state as Python floats, split before the
+    batteries (which are clipped); None where that path does not apply (one-hot actions, reach)."""
+    if s.action_encoding != "scaled" or s.reach_features:
+        return None
+    scale, lo = _scales(s)
+    return scale[:lo].tolist(), scale[lo:].tolist()
+
+
+def encode_state(s: Scenario, state: WorldState) -> np.ndarray:
+    """``mission.encoder.encode`` of the state, from its plain lists when the world model made
+    them: the same float64 products (an int times a float is the float of the int times it, as
+    numpy casts), the batteries clipped as np.maximum then np.minimum do (NaN stays NaN), then
+    rounded to float32 once -- the same bits (tests/onboard/test_latency_decide.py); a call per
+    value of Python instead of a dozen numpy calls on arrays of a few dozen values."""
+    scales = _plain_scales(s)
+    if state.plain is None or scales is None:
+        return encode(s, state.task_xy, state.pos, state.last_action, state.remaining, state.battery)
+    tasks, remaining, cells, last, battery = state.plain
+    head, tail = scales
+    values = tasks + [v for c in cells for v in c] + last + remaining
+    x = [v * f for v, f in zip(values, head)]
+    x += [min(max(b * f, -1.0), 1.0) for b, f in zip(battery, tail)]
+    return np.array(x, np.float32)
+
+
 def decide(rt, shield: Shield, s: Scenario, drone: int, state: WorldState) -> Decision:
     if not state.ok:
         return Decision(None, None, HOLD_ACTION, None, "hold")
-    obs = encode(s, state.task_xy, state.pos, state.last_action, state.remaining, state.battery)
+    obs = encode_state(s, state)
     q = np.asarray(rt.q(obs), dtype=np.float64).reshape(-1)
-    if q.shape != (10,) or not np.all(np.isfinite(q)):
+    if q.shape != (10,):
         return Decision(q, None, HOLD_ACTION, None, "non-finite")
-    chosen = int(q.argmax())
+    values = q.tolist()
+    if not all(map(isfinite, values)):  # np.all(np.isfinite(q))
+        return Decision(q, None, HOLD_ACTION, None, "non-finite")
+    chosen = values.index(max(values))  # q.argmax(): the first of the largest (all finite here)
+    if state.plain is not None:  # the own cell and battery as Python numbers (the arrays' values)
+        cell, battery = state.plain[2][drone], state.plain[4][drone]
+    else:
+        cell, battery = tuple(state.pos[drone]), state.battery[drone]
     # the reserve the shield keeps is the adaptive one the world model learned (onboard/reserve.py)
-    executed, verdict = shield.filter(state.pos[drone], state.battery[drone], chosen,
-                                      state.drain_ratio, state.late, state.extra_steps)
-    at_base = tuple(state.pos[drone]) == s.base_xy
-    if at_base and executed == Action.HOVER and shield.must_park(state.battery[drone], state.drain_ratio,
-                                                                 state.extra_steps):
+    executed, verdict = shield.filter(cell, battery, chosen, state.drain_ratio, state.late, state.extra_steps)
+    if cell == s.base_xy and executed == Action.HOVER and shield.must_park(battery, state.drain_ratio,
+                                                                             state.extra_steps):
         # the grid parks a hovering drone at the base for free; a real one hovers at altitude and
         # drains p_hover per step, so once another step would eat into its reserve it lands
         return Decision(q, chosen, PARK_ACTION, verdict, "park")

@@ -28,10 +28,10 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mission import Action, Scenario
-from wire.fleetnet import DONE_HZ, encode_done, task_of
+from wire.fleetnet import DONE_HZ, done_name, task_of
 from wire.framing import FrameReader, StreamReader
 from wire.ids import COMPANION_COMPONENT, sysid_of
-from wire.packing import pack_frame, plan
+from wire.packing import PLANS, pack_frame, plan
 from wire.signing import SIGNED_FLAG, carries_key, load_key, sign_outgoing
 from wire.taskboard import message_name
 
@@ -176,6 +176,7 @@ class FleetLink:
         self._spent_hj = int(math.ceil(s.battery * s.joules_per_unit / 100.0))
         self._out: set[int] = set()  # system ids now quarantined
         self.heard_at: dict[int, float] = {}
+        self._peers = [k + 1 for k in range(s.n_drones) if k != drone]  # their system ids
         self.silent = False
         self._sent_position_ms = -1
         self._sent_battery_at: float | None = None
@@ -324,9 +325,10 @@ class FleetLink:
 
     def _send_fields(self, cls, fields, now: float) -> None:
         """:meth:`_send` of ``cls(*fields)``, packed by wire/packing.py (same bytes, fewer objects)."""
-        buf = pack_frame(self.mav, cls, fields)
-        self.mav.seq = (self.mav.seq + 1) % 256
-        self._emit(buf, plan(cls).counter, now)
+        mav = self.mav
+        buf = pack_frame(mav, cls, fields)
+        mav.seq = (mav.seq + 1) % 256
+        self._emit(buf, (PLANS.get(cls) or plan(cls)).counter, now)
 
     def _emit(self, buf: bytes, counter: str, now: float) -> None:
         try:
@@ -363,18 +365,21 @@ class FleetLink:
         # on few tasks, so this stays a handful of frames at any fleet size
         if self._done_sent is None:
             self._done_sent = [0] * len(totals)
-        due = [j for j, (a, b) in enumerate(zip(totals, self._done_sent)) if a != b]
+        # the tasks whose total changed (none, found in one list comparison, on most ticks)
+        due = [] if totals == self._done_sent else [j for j, (a, b) in enumerate(zip(totals, self._done_sent)) if a != b]
         if now >= self._next_done:
             self._next_done = now + 1.0 / DONE_HZ
             due = [j for j, u in enumerate(totals) if u > 0]
         if due:
             self._done_sent = totals
-            for m in encode_done(int(now * 1000), totals, only=due):
-                self._send(m, now)
-        if self._key is not None:
-            if self.stats["unsigned"]:
+            ms = int(now * 1000) & 0xFFFFFFFF  # wire.fleetnet.encode_done's messages, packed from their fields
+            for j in due:
+                self._send_fields(mavlink2.MAVLink_named_value_int_message, (ms, done_name(j).encode(), int(totals[j])),
+                                  now)
+        if self._key is not None:  # .get: a Counter's missing key is a Python call (__missing__)
+            if self.stats.get("unsigned"):
                 self._warn("unsigned", "fleet: unsigned frames refused: a peer without a key?")
-            if self.stats["bad_signature"]:
+            if self.stats.get("bad_signature"):
                 self._warn("bad_signature", "fleet: wrongly signed frames refused: another key?")
         note = self._silence(now)
         if note is None and self.notes:
@@ -382,10 +387,11 @@ class FleetLink:
         return note
 
     def _silence(self, now: float) -> str | None:
-        peers = [k + 1 for k in range(self.s.n_drones) if k != self.drone]
+        peers = self._peers
         if not peers:
             return None
-        newest = max((self.heard_at.get(p, -math.inf) for p in peers), default=-math.inf)
+        heard = self.heard_at.get
+        newest = max([heard(p, -math.inf) for p in peers])
         silent = now - newest > SILENT_S and newest > -math.inf
         if silent != self.silent:
             self.silent = silent

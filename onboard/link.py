@@ -24,7 +24,7 @@ from mission.errors import InputError
 from wire.address import Kind, parse_address
 from wire.framing import FrameReader, StreamReader
 from wire.ids import COMPANION_COMPONENT, MAX_VEHICLES, POSITION_ONLY_MASK, VEHICLE_COMPONENT, sysid_of
-from wire.packing import pack_frame, plan
+from wire.packing import PLANS, pack_frame, plan
 from wire.signing import carries_key, load_key, sign_outgoing
 from wire.sockets import udp_socket
 from wire.taskboard import TaskBoard, message_name
@@ -38,6 +38,17 @@ NAMED_VALUE_FLOAT = mavlink2.MAVLink_named_value_float_message
 #: the companion's HEARTBEAT fields (type, autopilot, base mode, custom mode, state, MAVLink version 3)
 COMPANION_HEARTBEAT = (mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0,
                        mavlink2.MAV_STATE_ACTIVE, 3)
+
+
+#: what _accept reads of a vehicle, read as light messages (wire.framing.decode_light: a tuple of
+#: the fields, not pymavlink's message and header objects); the task board's NAMED_VALUE_INT
+#: (string names) is decoded by pymavlink
+LIGHT_TYPES = frozenset((mavlink2.MAVLINK_MSG_ID_HEARTBEAT, mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME,
+                         mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink2.MAVLINK_MSG_ID_BATTERY_STATUS,
+                         mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, mavlink2.MAVLINK_MSG_ID_CAMERA_CAPTURE_STATUS,
+                         mavlink2.MAVLINK_MSG_ID_PING, mavlink2.MAVLINK_MSG_ID_COMMAND_ACK))
+#: message type -> its "rx_<type>" counter name (made once per type, not per frame)
+_RX_COUNTER: dict[str, str] = {}
 
 
 def parse_url(url: str) -> tuple[str, int]:
@@ -107,7 +118,7 @@ class Link:
         self.mav = mavlink2.MAVLink(None, srcSystem=self.sysid, srcComponent=COMPANION_COMPONENT)
         self._key = load_key(signing_key) if signing_key is not None else None
         self.stats: Counter = Counter()
-        self.reader = FrameReader(self._key, stats=self.stats)
+        self.reader = FrameReader(self._key, stats=self.stats, light=LIGHT_TYPES)
         self.stream = StreamReader(self.reader) if getattr(self.sock, "stream", False) else None
         if self._key is not None:
             sign_outgoing(self.mav, self._key, self.sysid if link_id is None else link_id)
@@ -136,9 +147,11 @@ class Link:
         now_wall = time.monotonic()  # a simulated flight's clock overrides it (onboard/clock.py, SimClock.wall)
         accepted = 0
         frames = (self.stream or self.reader).read(data, self.mav.signing.timestamp)
+        if frames and self._key is not None:
+            # our signing clock never runs behind what we verified (read() verified every frame
+            # already, so once per datagram is what once per frame came to)
+            self.mav.signing.timestamp = max(self.mav.signing.timestamp, self.reader.checker.newest)
         for frame in frames:
-            if self._key is not None:  # our signing clock never runs behind what we verified
-                self.mav.signing.timestamp = max(self.mav.signing.timestamp, self.reader.checker.newest)
             if self._accept(frame.msg, addr, now_wall):
                 accepted += 1
             if self.tlog is not None and not carries_key(frame.raw):  # SETUP_SIGNING: never a key in a log
@@ -210,7 +223,10 @@ class Link:
             self.one_brain.ack(int(msg.command), int(msg.result), int(msg.target_system), int(msg.target_component), now)
             self.acks.append(Ack(int(msg.command), int(msg.result), now))
             del self.acks[:-64]
-        self.stats[f"rx_{kind.lower()}"] += 1
+        counter = _RX_COUNTER.get(kind)
+        if counter is None:
+            counter = _RX_COUNTER[kind] = f"rx_{kind.lower()}"
+        self.stats[counter] += 1
         return True
 
     def _task_value(self, msg, now: float) -> bool:
@@ -236,13 +252,23 @@ class Link:
 
     def send_fields(self, cls, fields, at: float | None = None) -> bool:
         """:meth:`send` of ``cls(*fields)``, packed by wire/packing.py (the same bytes, without
-        pymavlink's per-frame objects): the sends of every decision."""
-        if self.peer is None:
+        pymavlink's per-frame objects): the sends of every decision. :meth:`_out` written out."""
+        peer = self.peer
+        if peer is None:
             self.stats["tx_no_peer"] += 1
             return False
-        buf = pack_frame(self.mav, cls, fields)
-        self.mav.seq = (self.mav.seq + 1) % 256
-        return self._out(buf, plan(cls).counter, at)
+        mav = self.mav
+        buf = pack_frame(mav, cls, fields)
+        mav.seq = (mav.seq + 1) % 256
+        try:
+            self.sock.sendto(buf, peer)
+        except OSError:  # as in _out
+            self.stats["tx_errors"] += 1
+            return False
+        if self.tlog is not None and not carries_key(buf):
+            self.tlog.write(buf, self.clock.now() if at is None else at)
+        self.stats[(PLANS.get(cls) or plan(cls)).counter] += 1
+        return True
 
     def _out(self, buf: bytes, counter: str, at: float | None) -> bool:
         try:
@@ -283,7 +309,7 @@ class Link:
         return sent
 
     def position_target(self, north: float, east: float, down: float) -> bool:
-        if not all(math.isfinite(c) for c in (north, east, down)):
+        if not (math.isfinite(north) and math.isfinite(east) and math.isfinite(down)):
             raise ValueError("position target must be finite")
         return self.send_fields(mavlink2.MAVLink_set_position_target_local_ned_message, (
             self.sim_ms(), self.sysid, VEHICLE_COMPONENT, mavlink2.MAV_FRAME_LOCAL_NED, POSITION_ONLY_MASK,

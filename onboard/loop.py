@@ -64,6 +64,10 @@ PHASE_SEVERITY = {"connect": S.MAV_SEVERITY_INFO, "takeoff": S.MAV_SEVERITY_NOTI
                   "return": S.MAV_SEVERITY_NOTICE, "done": S.MAV_SEVERITY_INFO, "aborted": S.MAV_SEVERITY_ERROR}
 
 
+#: phase -> the method that ticks it
+_TICK = {p.value: f"_tick_{p.value}" for p in Phase}
+
+
 class Agent:
     def __init__(self, runtime, drone: int, link: Link, log: DecisionLog | None = None,
                  config: AgentConfig | None = None, fleet=None):
@@ -101,6 +105,7 @@ class Agent:
         self._refuse_since: float | None = None
         self._refuse_wall = 0.0
         self._announced = False
+        self._return_energy = self.s.return_energy_table.tolist()  # _tell reads one entry per decision
 
     # ------------------------------------------------------------------ main loop
     @property
@@ -178,7 +183,7 @@ class Agent:
                 self.log.write({"t": round(now, 3), "note": note})
                 self.say(S.MAV_SEVERITY_WARNING if "silent" in note else S.MAV_SEVERITY_INFO, note)
         try:
-            getattr(self, f"_tick_{self.phase.value}")(now)
+            getattr(self, _TICK[self.phase._value_])(now)  # _value_: without Enum's property call
         except BundleMismatch as exc:
             self._failsafe(f"bundle mismatch: {exc}", now)
         except Exception as exc:  # a bug or a hostile input must never leave the drone unattended
@@ -345,10 +350,11 @@ class Agent:
                 self.say(S.MAV_SEVERITY_WARNING, f"home with {left} task units left: reserve x{state.drain_ratio:.2f}")
             return self._enter_return("parked: battery at the landing reserve"
                                       + (f", {left} task units left (drain ratio {state.drain_ratio:.2f})" if left else ""), now)
-        self.vehicle.apply(state.pos[k], executed, now)
+        cell = state.pos[k] if state.plain is None else state.plain[2][k]  # the same two ints
+        self.vehicle.apply(cell, executed, now)
         self.world.commit(state, executed)
         if self.fleet is not None:
-            self.fleet.progress.decided(state.pos[k], executed, now)
+            self.fleet.progress.decided(cell, executed, now)
         self._tell(state, executed, now)
         self._last_state = state
         self.counts["decisions"] += 1
@@ -357,15 +363,17 @@ class Agent:
             self.say(S.MAV_SEVERITY_WARNING, f"shield veto: {Action(chosen).name} -> {Action(executed).name}")
         elif verdict is Verdict.CLIPPED:
             self.counts["clipped"] += 1
-        self._record(n, now, state, q, chosen, executed, verdict.value, t0)
+        self._record(n, now, state, q, chosen, executed, verdict, t0)
 
-    def _record(self, n: int, now: float, state: WorldState, q, chosen, executed: int, reason: str,
+    def _record(self, n: int, now: float, state: WorldState, q, chosen, executed: int, reason: "str | Verdict",
                 t0: float | None = None) -> None:
         """The decision's log line (``q``: Q-values, rounded to 5 digits unless already a list;
         ``t0``: its start, for ``latency_ms``). Built only when a log is written: at K = 26 the
         state alone is a few hundred numbers to round and list, on every decision."""
         if self.log.path is None:
             return
+        if isinstance(reason, Verdict):  # the shield's verdict: its text, made only for a log
+            reason = reason.value
         record = {"t": round(now, 3), "step": n, "drone": self.drone, "state": state.to_log(),
                   "q": None if q is None else (q if isinstance(q, list) else np.round(q, 5).tolist()),
                   "chosen": chosen, "executed": executed, "reason": reason}
@@ -377,8 +385,12 @@ class Agent:
         """Once per decision, NAMED_VALUE_FLOAT to the operator: the action (HOLD_ACTION, PARK_ACTION
         for a hold or a park) and the battery units above the return reserve. The tlog keeps them
         stamped with the decision's instant, which is where ground/replay.py rebuilds it."""
-        x, y = (int(c) for c in state.pos[self.drone])
-        reserve = float(state.battery[self.drone] - self.s.return_energy_table[x * self.s.grid_size + y])
+        k = self.drone
+        if state.plain is not None:  # Python numbers: the arrays' values, the same float subtraction
+            (x, y), battery = state.plain[2][k], state.plain[4][k]
+        else:
+            (x, y), battery = (int(c) for c in state.pos[k]), float(state.battery[k])
+        reserve = battery - self._return_energy[x * self.s.grid_size + y]
         self.link.named_float(ACTION_NAME, action, now)
         self.link.named_float(RESERVE_NAME, round(reserve, 3), now)
 

@@ -52,6 +52,7 @@ class PolicyRuntime:
                  arrays: list[dict[str, np.ndarray]]):
         self.manifest, self.scenario, self.drones = manifest, scenario, drones
         self.obs_size = obs_size(scenario)
+        self._one_shape = (self.obs_size,)
         self.n_layers = len(arrays[0]) // 2
         # stacked (K', in, out) and (K', 1, out) for the fleet call
         self._w = [np.stack([a[f"w{i}"] for a in arrays]) for i in range(self.n_layers)]
@@ -88,7 +89,10 @@ class PolicyRuntime:
 
     def q(self, obs: np.ndarray, drone: int | None = None) -> np.ndarray:
         """Q-values of one drone: obs (obs_size,) -> (10,), or (B, obs_size) -> (B, 10)."""
-        x = self._check(obs)
+        if type(obs) is np.ndarray and obs.dtype == np.float32 and obs.shape == self._one_shape:
+            x = obs  # what _check returns for it (np.asarray of a float32 array is the array)
+        else:
+            x = self._check(obs)
         layers = self._single[self._slot(drone)]
         last = self.n_layers - 1
         for i, (w, b) in enumerate(layers):

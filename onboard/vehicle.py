@@ -62,6 +62,7 @@ class Vehicle:
         self.target: tuple[float, float, float] | None = None
         self.capturing = False
         self._capture: Pending | None = None
+        self._targets: dict[tuple[int, int], tuple[float, float, float]] = {}
 
     def command(self, command: int, *params: float) -> Pending:
         return Pending(self.link, command, params, self.retry_s, self.tries)
@@ -82,8 +83,13 @@ class Vehicle:
         return self.command(mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH)
 
     def cell_target(self, x: int, y: int) -> tuple[float, float, float]:
-        north, east = cell_to_ned(self.s, x, y)
-        return float(north), float(east), -float(self.s.altitude_m)
+        """The position target at cell (x, y)'s centre: mission.geo.cell_to_ned, worked out once per
+        cell (numpy on one cell costs more than the decision's network does)."""
+        target = self._targets.get((x, y))
+        if target is None:
+            north, east = cell_to_ned(self.s, x, y)
+            target = self._targets[(x, y)] = (float(north), float(east), -float(self.s.altitude_m))
+        return target
 
     def apply(self, pos: np.ndarray, action: int, now: float) -> None:
         """Fly one grid action from cell ``pos``: a move is a position target at the

@@ -64,6 +64,10 @@ class WorldState:
     drain_ratio: float = 1.0
     late: float = 0.0
     extra_steps: float = 0.0
+    # the same values as Python lists, for the onboard decision (onboard/decision.py reads them
+    # without a numpy call per value): (task cells flat, remaining, cells [(x, y)], last actions,
+    # batteries); None for a state built otherwise
+    plain: tuple | None = None
 
     @property
     def ok(self) -> bool:
@@ -92,6 +96,7 @@ class WorldModel:
         K = scenario.n_drones
         self._prev_cells: list | None = None  # the cells of the last decision taken on a fit state
         self._prev_remaining: np.ndarray | None = None
+        self._prev_list: list | None = None  # the same, as a list
         self._own_last = int(Action.HOVER)
         self.last_action = np.full(K, int(Action.HOVER), np.int64)
         self.reserve = ReserveEstimator(scenario)
@@ -99,6 +104,7 @@ class WorldModel:
         self._jpu = scenario.joules_per_unit  # a computed property of the scenario: read once
         self._tasks_key: tuple | None = None
         self._tasks: tuple[np.ndarray, np.ndarray] | None = None
+        self._task_lists: tuple[list, list] | None = None  # the same, flat, as Python lists
         self._vehicles: tuple[object, list] | None = None  # (the link's table, its K rows in drone order)
         # observe's constants: the age limits as _problem compares them, mission.geo.in_grid's fence
         # (east from -edge - slack to slack, north from -slack to edge + slack) and an unheard row's cell
@@ -123,6 +129,7 @@ class WorldModel:
         if key != self._tasks_key:
             self._tasks = self._task_arrays(board)
             self._tasks_key = key
+            self._task_lists = (self._tasks[0].ravel().tolist(), self._tasks[1].tolist())
         return self._tasks
 
     def _task_arrays(self, board) -> tuple[np.ndarray, np.ndarray]:
@@ -186,12 +193,13 @@ class WorldModel:
         if bad:
             problem = self._problem(*bad)
         pos = np.array(cells, np.int64).reshape(K, 2)
-        last = self._infer_last(cells, task_xy, remaining) if problem is None else self.last_action.copy()
+        last = self._infer_last(cells, task_xy, remaining) if problem is None else self.last_action.tolist()
         k = self.drone
         self._own_battery_age = own_b_age
         ratio, late, extra = self.reserve.bound(now, battery[k], own_b_age)
-        return WorldState(now, task_xy, remaining, pos, np.array(battery, float), last, np.array(ages, float),
-                          problem, ratio, late, extra)
+        plain = None if bad == () else (*self._task_lists, cells, last, battery)
+        return WorldState(now, task_xy, remaining, pos, np.array(battery, float), np.array(last, np.int64),
+                          np.array(ages, float), problem, ratio, late, extra, plain)
 
     def _problem(self, k: int, heard: bool, p_age: float, b_age: float, north: float, east: float) -> str:
         """Why drone ``k``'s row (the first with a problem, in drone order) is unfit to decide on."""
@@ -203,25 +211,31 @@ class WorldModel:
             return f"drone {k}: position {p_age:.2f} s old"
         return f"drone {k}: battery {b_age:.2f} s old"
 
-    def _infer_last(self, cells: list, task_xy: np.ndarray, remaining: np.ndarray) -> np.ndarray:
+    def _infer_last(self, cells: list, task_xy: np.ndarray, remaining: np.ndarray) -> list:
         if self._prev_cells is None:
-            return self.last_action.copy()  # the first decision: everyone's last action is HOVER, as at reset
+            return self.last_action.tolist()  # the first decision: everyone's last action is HOVER, as at reset
         # MOVE_FOR of the clipped cell change, from a table of every change a grid allows: cells
         # (observe's and commit's) are always within [0, N - 1], so x - px + N - 1 is in [0, 2N - 2]
         move, n = self._move_of, self.s.grid_size - 1
         last = [move[x - px + n][y - py + n] for (x, y), (px, py) in zip(cells, self._prev_cells)]
+        # most steps no task progressed: nothing to look for (the same test on plain lists first)
+        if self._prev_list is not None and self._task_lists is not None and self._tasks[1] is remaining \
+                and not any(a < b for a, b in zip(self._task_lists[1], self._prev_list)):
+            last[self.drone] = self._own_last
+            return last
         fell = remaining < self._prev_remaining
-        if fell.any():  # most steps no task progressed: nothing to look for
+        if fell.any():
             # a drone that stayed on a task cell whose remaining units fell has executed there
             fallen = {tuple(c) for c in task_xy[fell].tolist()}
             last = [int(Action.EXECUTE) if a == Action.HOVER and tuple(c) in fallen else a for a, c in zip(last, cells)]
         last[self.drone] = self._own_last
-        return np.array(last, np.int64)
+        return last
 
     def commit(self, state: WorldState, executed: int) -> None:
         """Remember the state a decision was taken on and what the own drone executed."""
         if state.ok:
             self._prev_cells, self._prev_remaining = [tuple(c) for c in state.pos.tolist()], state.remaining.copy()
+            self._prev_list = self._prev_remaining.tolist()
             self.last_action = state.last_action.copy()
         self._own_last = int(executed)
         self.last_action[self.drone] = int(executed)

@@ -115,6 +115,59 @@ def decode(decoder, raw: bytearray):
     return m
 
 
+def light_class(cls) -> type:
+    """A tuple-backed stand-in for pymavlink message class ``cls`` (no strings among its fields):
+    its fields by name (``msg.x``), ``get_type()``, ``get_srcSystem()``, ``get_srcComponent()``,
+    ``get_seq()``, ``get_msgbuf()`` -- what a link reads of a message -- built with one tuple
+    instead of a message and a header object."""
+    n = len(cls.fieldnames)
+    ns = {"__slots__": (), "msgname": cls.msgname, "id": cls.id, "fieldnames": cls.fieldnames,
+          "get_type": lambda self, t=cls.msgname: t, "get_msgId": lambda self, i=cls.id: i,
+          "get_srcSystem": lambda self, i=n: self[i], "get_srcComponent": lambda self, i=n + 1: self[i],
+          "get_seq": lambda self, i=n + 2: self[i], "get_msgbuf": lambda self, i=n + 3: self[i],
+          "__repr__": lambda self: f"{self.msgname}{dict(zip(self.fieldnames, self))}"}
+    # the fields last: a field named like a class attribute (RAW_IMU's ``id``) reads as the field,
+    # as on a pymavlink message, whose instance attribute hides its class's
+    ns.update({name: property(itemgetter(i)) for i, name in enumerate(cls.fieldnames)})
+    return type(f"Light{cls.__name__}", (tuple,), ns)
+
+
+_LIGHT: dict[int, tuple | None] = {}
+
+
+def decode_light(raw: bytearray, types: frozenset):
+    """The fields of one whole MAVLink 2 frame of a type in ``types`` (message ids without string
+    fields) as a :func:`light_class` message, with :func:`decode`'s checks (length, CRC: a bad one
+    raises as decode does) and values (the same unpack and field order); None for any other frame
+    (decode it then). Unlike decode it leaves the decoder's own ``sig_count`` alone (nothing reads
+    it: FrameReader's decoder only decodes). tests/onboard/test_latency_light.py compares the two."""
+    if raw[0] != MAGIC_V2 or len(raw) < HEADER_LEN_V2 + CRC_LEN:
+        return None
+    msgid = raw[7] | raw[8] << 8 | raw[9] << 16
+    if msgid not in types:
+        return None
+    entry = _LIGHT.get(msgid)
+    if entry is None:
+        plan = _PLANS.get(msgid, False)
+        if plan is False:
+            plan = _PLANS[msgid] = _decode_plan(msgid)
+        if plan is None or plan.strings:
+            return None
+        entry = _LIGHT[msgid] = (plan, light_class(plan.cls))
+    plan, light = entry
+    mlen = raw[1]
+    if mlen != len(raw) - (HEADER_LEN_V2 + CRC_LEN + (SIGNATURE_LEN if raw[2] & mavlink.MAVLINK_IFLAG_SIGNED else 0)):
+        return None  # decode's length error, from pymavlink
+    end = HEADER_LEN_V2 + mlen
+    if (raw[end] | raw[end + 1] << 8) != crc16(bytes(raw[1:end]) + plan.crc_extra) and not mavlink.MAVLINK_IGNORE_CRC:
+        raise mavlink.MAVError(f"invalid MAVLink CRC in msgID {msgid}")
+    if mlen < plan.size:  # MAVLink 2 truncated the trailing zeros
+        values = plan.unpack(bytes(raw[HEADER_LEN_V2:end]) + bytes(plan.size - mlen))
+    else:
+        values = plan.unpack(bytes(raw[HEADER_LEN_V2:HEADER_LEN_V2 + plan.size]))
+    return tuple.__new__(light, (*plan.fields(values), raw[5], raw[6], raw[4], raw))
+
+
 class Frame(NamedTuple):  # a tuple: one is made per frame on the hot path
     msg: object      # the decoded pymavlink message
     raw: bytearray   # the frame's bytes as received (signature included)
@@ -134,7 +187,11 @@ class FrameReader:
     (a vehicle, like ArduPilot, answers both; the companion speaks MAVLink 2 only).
     ``stats`` counts 'datagrams', 'frames' and every reason a byte or frame was dropped."""
 
-    def __init__(self, key: bytes | None = None, mavlink1: bool = False, stats: Counter | None = None) -> None:
+    def __init__(self, key: bytes | None = None, mavlink1: bool = False, stats: Counter | None = None,
+                 light: frozenset = frozenset()) -> None:
+        """``light``: message ids (without string fields) read as :func:`decode_light` messages, not
+        pymavlink's (a link that reads a few fields of a few types, onboard/link.py)."""
+        self.light = light
         self.checker = SignatureChecker(key) if key is not None else None
         self.mavlink1 = mavlink1
         self.stats: Counter = Counter() if stats is None else stats  # a caller may share its own counters
@@ -177,8 +234,10 @@ class FrameReader:
                     self.stats[verdict._value_] += 1  # the counter's name (without Enum's property call)
                     i += flen
                     continue
-            try:
-                msg = self._decode(raw)  # checks length and CRC (decode does not modify raw)
+            try:  # both check length and CRC (neither modifies raw)
+                msg = decode_light(raw, self.light) if self.light else None
+                if msg is None:
+                    msg = self._decode(raw)
             except Exception:  # MAVError, struct errors: anything a hostile frame provokes
                 self.stats["bad_crc"] += 1
                 i += 1
@@ -208,7 +267,9 @@ class FrameReader:
                 self.stats[verdict._value_] += 1
                 return True, None
         try:
-            msg = self._decode(frame)
+            msg = decode_light(frame, self.light) if self.light else None
+            if msg is None:
+                msg = self._decode(frame)
         except Exception:  # as in read(): anything a hostile frame provokes
             self.stats["bad_crc"] += 1
             return False, None

@@ -36,6 +36,11 @@ class Plan(NamedTuple):
     counter: str           # "tx_<type>": the link's counter of frames of this type sent
 
 
+#: plan() of every class packed so far: a dict read per frame (cheaper than the cache's call)
+PLANS: dict[type, Plan] = {}
+_sha256 = hashlib.sha256
+
+
 @cache
 def plan(cls) -> Plan:
     """How to pack a pymavlink message class: its fields in wire order, arrays spread (a
@@ -57,11 +62,15 @@ def plan(cls) -> Plan:
             flat = []
             for i, n in order:
                 if n:
-                    flat.extend(fields[i][j] for j in range(n))
+                    part = fields[i][:n]  # an array's first n values (one slice, not n indexings) ...
+                    if len(part) != n:  # ... or, too short, the IndexError the indexing raised
+                        part = [fields[i][j] for j in range(n)]
+                    flat.extend(part)
                 else:
                     flat.append(fields[i])
             return pack(*flat)
-    return Plan(cls.id, bytes((cls.crc_extra,)), payload, f"tx_{cls.msgname.lower()}")
+    made = PLANS[cls] = Plan(cls.id, bytes((cls.crc_extra,)), payload, f"tx_{cls.msgname.lower()}")
+    return made
 
 
 def crc16(data: bytes) -> int:
@@ -75,16 +84,18 @@ def pack_frame(mav, cls, fields) -> bytes:
     """One frame of message class ``cls`` with ``fields`` (its constructor's arguments, in order,
     every one given), from ``mav``'s system, component, sequence number and signing state. The
     caller advances ``mav.seq`` afterwards, as after ``msg.pack(mav)``."""
-    p = plan(cls)
+    p = PLANS.get(cls) or plan(cls)
     body = p.payload(fields)
     n = len(body.rstrip(b"\x00")) or 1  # MAVLink 2 drops trailing zero bytes, keeping at least one
     sg = mav.signing
-    signed = sg.sign_outgoing
-    frame = HEADER_V2.pack(253, n, mavlink.MAVLINK_IFLAG_SIGNED if signed else 0, 0, mav.seq, mav.srcSystem,
-                         mav.srcComponent, p.msgid & 0xFFFF, p.msgid >> 16) + body[:n]
+    if not sg.sign_outgoing:
+        frame = HEADER_V2.pack(253, n, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, p.msgid & 0xFFFF,
+                               p.msgid >> 16) + body[:n]
+        return frame + _CRC.pack(crc16(frame[1:] + p.crc_extra))
+    frame = HEADER_V2.pack(253, n, mavlink.MAVLINK_IFLAG_SIGNED, 0, mav.seq, mav.srcSystem, mav.srcComponent,
+                           p.msgid & 0xFFFF, p.msgid >> 16) + body[:n]
     frame += _CRC.pack(crc16(frame[1:] + p.crc_extra))
-    if signed:
-        frame += _SIGN_HEAD.pack(sg.link_id, sg.timestamp)[:7]
-        frame += hashlib.sha256(sg.secret_key + frame).digest()[:6]
-        sg.timestamp += 1
+    frame += _SIGN_HEAD.pack(sg.link_id, sg.timestamp)[:7]
+    frame += _sha256(sg.secret_key + frame).digest()[:6]
+    sg.timestamp += 1
     return frame
