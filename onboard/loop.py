@@ -365,7 +365,7 @@ class Agent:
             self.counts["clipped"] += 1
         self._record(n, now, state, q, chosen, executed, verdict, t0)
 
-    def _record(self, n: int, now: float, state: WorldState, q, chosen, executed: int, reason: "str | Verdict",
+    def _record(self, n: int, now: float, state: WorldState, q, chosen, executed: int, reason: str | Verdict,
                 t0: float | None = None) -> None:
         """The decision's log line (``q``: Q-values, rounded to 5 digits unless already a list;
         ``t0``: its start, for ``latency_ms``). Built only when a log is written: at K = 26 the

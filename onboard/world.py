@@ -187,7 +187,7 @@ class WorldModel:
                     bad = (k, False, p_age, b_age, 0.0, 0.0)
             cells.append(cell)
             battery.append(full - v.energy_consumed_hj * 100.0 / jpu)
-            ages.append(b_age if b_age > p_age else p_age)  # max(p_age, b_age)
+            ages.append(b_age if b_age > p_age else p_age)  # noqa: FURB136 - max(p_age, b_age) without the call
             if k == self.drone:
                 own_b_age = b_age
         if bad:

@@ -166,6 +166,6 @@ class SignatureChecker:
         if last is None and stamp + NEW_STREAM_WINDOW < own_timestamp:
             return Verdict.STALE
         self.streams[stream] = stamp
-        if stamp > self.newest:
+        if stamp > self.newest:  # noqa: PLR1730 - max() without the call
             self.newest = stamp
         return Verdict.GOOD

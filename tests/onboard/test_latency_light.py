@@ -11,12 +11,11 @@ from collections import Counter
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
+from test_latency_wire import _fields, _pair  # the sibling test: random fields, links
 
 from onboard.link import LIGHT_TYPES
 from wire.framing import FrameReader, decode, decode_light
 from wire.packing import pack_frame
-
-from test_latency_wire import _fields, _pair
 
 NO_STRINGS = frozenset(c.id for c in mavlink.mavlink_map.values() if "char" not in c.fieldtypes)
 
@@ -50,7 +49,7 @@ def test_every_type_without_strings_reads_as_pymavlink_decodes_it(signed):
 def _outcome(fn, raw):
     try:
         m = fn(bytearray(raw))
-    except Exception:
+    except Exception:  # noqa: BLE001 - whatever pymavlink raises: the frame is refused
         return "refused"
     return None if m is None else (m.get_type(), [getattr(m, n) for n in m.fieldnames])
 
