@@ -11,6 +11,12 @@ the cross-entropy between the softmax of the drone's 10 Q-values and the expert'
 Only the argmax is ever flown (greedy evaluation, export, onboard), so the deployed network,
 its export and its onboard code do not change; the expert lives on the base station only.
 
+Three refinements (docs/trainer.md, "Learning from the optimum"): the learner tie-break (a row
+is labelled with the networks' own greedy joint action where it proved optimal, since ties
+are everywhere), averaged networks (``ema``: a Polyak average is validated, handed out and
+flown) and ``greedy_envs`` missions that never explore. The expert may solve in a second
+process (trainer/expert_worker.py) while the gradient steps run; the labels are the same.
+
 Why DAgger and not cloning the expert's own flights: cloned flights cover only states the
 expert visits, and one wrong step of one drone leads where no label was ever given
 (docs/trainer.md, "Learning from the optimum"). Why no symmetry augmentation: the expert's
