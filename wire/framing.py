@@ -169,7 +169,7 @@ def decode_light(raw: bytearray, types: frozenset):
 
 
 class Frame(NamedTuple):  # a tuple: one is made per frame on the hot path
-    msg: object      # the decoded pymavlink message
+    msg: object      # the decoded pymavlink message (a decode_light one for a reader's light types)
     raw: bytearray   # the frame's bytes as received (signature included)
 
 
