@@ -187,7 +187,7 @@ def obs_bounds(s: Scenario) -> tuple[np.ndarray, np.ndarray]:
 
 
 @lru_cache(maxsize=64)
-def _scales(s: Scenario) -> tuple[np.ndarray, int]:
+def column_scales(s: Scenario) -> tuple[np.ndarray, int]:
     """The 'scaled' encoding of one state without reach as one multiply: each column's scale (the
     very float64 factors the segment-by-segment code multiplies with) and where the batteries start."""
     inv_span, k, kt = 1.0 / (s.grid_size - 1), s.n_drones, s.n_tasks
@@ -217,7 +217,7 @@ def encode(s: Scenario, task_xy: np.ndarray, drone_xy: np.ndarray, last_action: 
             task_xy, drone_xy, last_action, remaining, battery):
         # one state of integer cells and float64 batteries (the onboard decision): every value times
         # its segment's scale in one multiply, the batteries clipped in place: 5 numpy calls, not 13
-        scale, lo = _scales(s)
+        scale, lo = column_scales(s)
         x = np.concatenate((np.ravel(task_xy), np.ravel(drone_xy), last_action, remaining, battery)) * scale
         np.minimum(np.maximum(x[lo:], -1.0, out=x[lo:]), 1.0, out=x[lo:])  # np.clip(..., -1, 1)
         return x.astype(np.float32)

@@ -10,7 +10,7 @@ from typing import NamedTuple
 import numpy as np
 
 from mission import Action, Scenario
-from mission.encoder import _scales, encode
+from mission.encoder import column_scales, encode
 from wire.fleetnet import HOLD_ACTION, PARK_ACTION
 
 from .shield import Shield, Verdict
@@ -31,7 +31,7 @@ def _plain_scales(s: Scenario) -> tuple[list, list] | None:
     batteries (which are clipped); None where that path does not apply (one-hot actions, reach)."""
     if s.action_encoding != "scaled" or s.reach_features:
         return None
-    scale, lo = _scales(s)
+    scale, lo = column_scales(s)
     return scale[:lo].tolist(), scale[lo:].tolist()
 
 
