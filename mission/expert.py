@@ -97,7 +97,7 @@ def _half(per_drone: np.ndarray, drones, zero: np.ndarray | None = None) -> np.n
 def _check_order(n: int) -> tuple[int, ...]:
     """The task sets other than all tasks, smallest first (measured: the single tasks cut the most pairs soonest)."""
     full = (1 << n) - 1
-    return tuple(sorted(range(1, full), key=lambda q: (bin(q).count("1"), q)))
+    return tuple(sorted(range(1, full), key=lambda q: (q.bit_count(), q)))
 
 
 def _first_makespan(start: np.ndarray, demand: np.ndarray, members) -> int:

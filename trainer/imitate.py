@@ -37,8 +37,8 @@ from mission import N_ACTIONS, MissionEnv, Scenario
 from mission.baselines import planner_policy
 from mission.errors import InputError
 
-from .expert_worker import ExpertLabeller
 from .dqn import decay_lr, env_state, learn_due, load_env_state
+from .expert_worker import ExpertLabeller
 from .hyper import Hyper
 from .qnet import StackedQNet
 
