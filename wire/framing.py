@@ -76,31 +76,43 @@ def _decode_plan(msgid: int) -> DecodePlan | None:
     return DecodePlan(cls, cls.unpacker.unpack, size, bytes((cls.crc_extra,)), pick, strings)
 
 
-def decode(decoder, raw: bytearray):
-    """``decoder.decode(raw)`` (pymavlink), the same message with the same attributes, from a
-    per-type plan: a decode is most of what a received frame costs (~20 us in pymavlink's
-    generic code, ~5 us here). MAVLink 1, unknown ids and a decoder that checks signatures
-    itself go to pymavlink; tests/onboard/test_latency_decode.py compares the two on every type."""
-    if raw[0] != MAGIC_V2 or decoder.signing.secret_key is not None or len(raw) < HEADER_LEN_V2 + CRC_LEN:
-        return decoder.decode(raw)
-    _, mlen, incompat, compat, seq, src, comp, low, high = HEADER_V2.unpack_from(raw)
-    msgid = low | high << 16
+def _plan_of(msgid: int) -> DecodePlan | None:
+    """The decode plan of a message id (made on first use; None for an id the dialect lacks)."""
     plan = _PLANS.get(msgid, False)
     if plan is False:
         plan = _PLANS[msgid] = _decode_plan(msgid)
-    signature = SIGNATURE_LEN if incompat & mavlink.MAVLINK_IFLAG_SIGNED else 0
-    if plan is None or mlen != len(raw) - (HEADER_LEN_V2 + CRC_LEN + signature):
-        return decoder.decode(raw)  # pymavlink's own answer: MAVLink_unknown, or its length error
+    return plan
+
+
+def _checked_values(raw: bytearray, plan: DecodePlan, msgid: int, mlen: int) -> tuple[tuple, int]:
+    """The unpacked payload of a whole frame whose length was checked, and its CRC; a bad CRC
+    raises pymavlink's MAVError (as its decode does)."""
     end = HEADER_LEN_V2 + mlen
     crc = raw[end] | raw[end + 1] << 8
     if crc != crc16(bytes(raw[1:end]) + plan.crc_extra) and not mavlink.MAVLINK_IGNORE_CRC:
         raise mavlink.MAVError(f"invalid MAVLink CRC in msgID {msgid}")
+    if mlen < plan.size:  # MAVLink 2 truncated the trailing zeros
+        return plan.unpack(bytes(raw[HEADER_LEN_V2:end]) + bytes(plan.size - mlen)), crc
+    return plan.unpack(bytes(raw[HEADER_LEN_V2:HEADER_LEN_V2 + plan.size])), crc
+
+
+def decode(decoder, raw: bytearray):
+    """``decoder.decode(raw)`` (pymavlink), the same message with the same attributes, from a
+    per-type plan: a decode is most of what a received frame costs (~20 us in pymavlink's
+    generic code, ~5 us here). MAVLink 1, unknown ids and a decoder that checks signatures
+    itself go to pymavlink; tests/onboard/test_latency_wire.py compares the two on every type."""
+    if raw[0] != MAGIC_V2 or decoder.signing.secret_key is not None or len(raw) < HEADER_LEN_V2 + CRC_LEN:
+        return decoder.decode(raw)
+    _, mlen, incompat, compat, seq, src, comp, low, high = HEADER_V2.unpack_from(raw)
+    msgid = low | high << 16
+    plan = _plan_of(msgid)
+    signature = SIGNATURE_LEN if incompat & mavlink.MAVLINK_IFLAG_SIGNED else 0
+    if plan is None or mlen != len(raw) - (HEADER_LEN_V2 + CRC_LEN + signature):
+        return decoder.decode(raw)  # pymavlink's own answer: MAVLink_unknown, or its length error
+    values, crc = _checked_values(raw, plan, msgid, mlen)
     if signature:
         decoder.signing.sig_count += 1
-    if mlen < plan.size:  # MAVLink 2 truncated the trailing zeros
-        values = plan.unpack(bytes(raw[HEADER_LEN_V2:end]) + bytes(plan.size - mlen))
-    else:
-        values = plan.unpack(bytes(raw[HEADER_LEN_V2:HEADER_LEN_V2 + plan.size]))
+    end = HEADER_LEN_V2 + mlen
     args = plan.fields(values)
     if plan.strings:
         args = list(args)
@@ -148,9 +160,7 @@ def decode_light(raw: bytearray, types: frozenset):
         return None
     entry = _LIGHT.get(msgid)
     if entry is None:
-        plan = _PLANS.get(msgid, False)
-        if plan is False:
-            plan = _PLANS[msgid] = _decode_plan(msgid)
+        plan = _plan_of(msgid)
         if plan is None or plan.strings:
             return None
         entry = _LIGHT[msgid] = (plan, light_class(plan.cls))
@@ -158,13 +168,7 @@ def decode_light(raw: bytearray, types: frozenset):
     mlen = raw[1]
     if mlen != len(raw) - (HEADER_LEN_V2 + CRC_LEN + (SIGNATURE_LEN if raw[2] & mavlink.MAVLINK_IFLAG_SIGNED else 0)):
         return None  # decode's length error, from pymavlink
-    end = HEADER_LEN_V2 + mlen
-    if (raw[end] | raw[end + 1] << 8) != crc16(bytes(raw[1:end]) + plan.crc_extra) and not mavlink.MAVLINK_IGNORE_CRC:
-        raise mavlink.MAVError(f"invalid MAVLink CRC in msgID {msgid}")
-    if mlen < plan.size:  # MAVLink 2 truncated the trailing zeros
-        values = plan.unpack(bytes(raw[HEADER_LEN_V2:end]) + bytes(plan.size - mlen))
-    else:
-        values = plan.unpack(bytes(raw[HEADER_LEN_V2:HEADER_LEN_V2 + plan.size]))
+    values, _ = _checked_values(raw, plan, msgid, mlen)
     return tuple.__new__(light, (*plan.fields(values), raw[5], raw[6], raw[4], raw))
 
 
