@@ -106,12 +106,9 @@ class WorldModel:
         self._tasks: tuple[np.ndarray, np.ndarray] | None = None
         self._task_lists: tuple[list, list] | None = None  # the same, flat, as Python lists
         self._vehicles: tuple[object, list] | None = None  # (the link's table, its K rows in drone order)
-        # observe's constants: the age limits as _problem compares them, mission.geo.in_grid's fence
-        # (east from -edge - slack to slack, north from -slack to edge + slack) and an unheard row's cell
+        # observe's constants: the age limits as _problem compares them and an unheard row's cell
         self._p_limit = self.stale_position_s + AGE_TOLERANCE_S
         self._b_limit = self.stale_battery_s + AGE_TOLERANCE_S
-        slack, edge = scenario.cell_size_m / 2, (scenario.grid_size - 1) * scenario.cell_size_m
-        self._fence = (-edge - slack, slack, -slack, edge + slack)
         self._unheard_cell = _cell(scenario, 0.0, 0.0)
         span = range(-(scenario.grid_size - 1), scenario.grid_size)
         self._move_of = [[_MOVE_FOR[max(-1, min(1, dx)) + 1][max(-1, min(1, dy)) + 1] for dy in span] for dx in span]
@@ -150,8 +147,8 @@ class WorldModel:
     def observe(self, link: Link, now: float) -> WorldState:
         """The state at simulated time ``now``; ``problem`` names why it is unfit, if it is.
 
-        In plain floats, one pass over the fleet with mission.geo.cell_of and in_grid written out
-        (at K = 26 a function call per drone per check is most of the cost; docs/security.md,
+        In plain floats, one pass over the fleet with mission.geo.cell_of and in_grid (at K = 26
+        a few dozen numpy calls on 26-element arrays cost more than the arithmetic; docs/security.md,
         "Latency"): every value is the one the array version computed, and the first problem in
         drone order is the one ``_problem`` names (tests/onboard/test_latency_world.py)."""
         s, K = self.s, self.s.n_drones
@@ -163,8 +160,6 @@ class WorldModel:
         if self._vehicles is None or self._vehicles[0] is not link.vehicles:
             self._vehicles = (link.vehicles, [link.vehicles[k + 1] for k in range(K)])
         inf, full, jpu = math.inf, s.battery, self._jpu
-        c, n = s.cell_size_m, s.grid_size - 1
-        lo_e, hi_e, lo_n, hi_n = self._fence
         cells, battery, ages = [], [], []
         bad = None if problem is None else ()  # the first problem's row (() when none is looked for)
         for k, v in enumerate(self._vehicles[1]):
@@ -172,12 +167,11 @@ class WorldModel:
             b_age = inf if v.battery_at is None else now - v.battery_at
             if p_age - p_age == 0.0 and b_age - b_age == 0.0:  # both finite (x - x is 0.0 exactly then)
                 north, east = v.north, v.east
-                try:  # mission.geo.cell_of, written out
-                    x, y = round(east / c + n), round(n - north / c)
-                    cell = ((0 if x < 0 else min(x, n)), (0 if y < 0 else min(y, n)))
-                except (ValueError, OverflowError):
+                try:
+                    cell = cell_of(s, north, east)
+                except (ValueError, OverflowError):  # NaN, infinity: as _cell does
                     cell = _cell(s, north, east)
-                if bad is None and (not (lo_e <= east <= hi_e and lo_n <= north <= hi_n) or (
+                if bad is None and (not in_grid(s, north, east) or (
                         (not self.peers_may_age or k == self.drone)
                         and (p_age > self._p_limit or b_age > self._b_limit))):
                     bad = (k, True, p_age, b_age, north, east)
