@@ -42,12 +42,6 @@ def float_q(layers: list, x: np.ndarray) -> np.ndarray:
     return h
 
 
-def drone_layers(qnet) -> dict[int, list]:
-    from .qat import teacher_layers
-
-    return teacher_layers(qnet)
-
-
 def device_nets(rec_layers: dict[int, list], grid, calib: np.ndarray) -> dict[int, list]:
     """The int8 networks the C target builds from the recorded bundle (the export's own path)."""
     from .targets.int8 import quantise_fleet
@@ -65,11 +59,11 @@ def _agreement(a: np.ndarray, b: np.ndarray, seen: np.ndarray) -> dict[str, Any]
 
 def held_out_agreement(s: Scenario, teacher, rec, grid, calib: np.ndarray, train_obs: np.ndarray) -> dict[str, Any]:
     """Device vs recorded network, recorded vs teacher and device vs teacher on every held-out set."""
-    from .qat import _teacher_q, visited_states_of
+    from .qat import _teacher_q, teacher_layers, visited_states_of
     from .targets.int8 import forward
     from .targets.states import sample_world_states
 
-    layers = drone_layers(rec)
+    layers = teacher_layers(rec)
     dev = device_nets(layers, grid, calib)
     seen_set = {row.tobytes() for row in np.ascontiguousarray(train_obs, np.float32)}
     sets = {name: sample_world_states(s, n, seed).obs(s) for name, seed, n in HELD_OUT}
@@ -177,7 +171,7 @@ def quantise_bundle(src, out, cfg=None, missions: int = 500, force: bool = False
                     log=None) -> dict[str, Any]:
     """Fine-tune BUNDLE on its int8 grid, gate it, write OUT; returns OUT's manifest."""
     from .bundle_writer import export_bundle
-    from .qat import FineTuneSettings, fine_tune
+    from .qat import FineTuneSettings, fine_tune, teacher_layers
     from .targets.build import CALIBRATION_SEED_OFFSET, CALIBRATION_STATES
     from .targets.states import sample_world_states
     from .torch_network import torch_network
@@ -195,7 +189,7 @@ def quantise_bundle(src, out, cfg=None, missions: int = 500, force: bool = False
     rec, grid, record, train_obs = fine_tune(s, teacher, calib, cfg, log)
     agree = held_out_agreement(s, teacher, rec, grid, calib, train_obs)
     _overall_unseen(agree)
-    qual = quality(s, teacher, rec, device_nets(drone_layers(rec), grid, calib), missions)
+    qual = quality(s, teacher, rec, device_nets(teacher_layers(rec), grid, calib), missions)
     line = _line(agree, qual)
     if agree["device_vs_recorded_overall"]["agreement_unseen"] < DEVICE_MIN_AGREEMENT:
         raise InputError(f"the fine-tune fails its device-agreement gate ({line}; needs >= "
