@@ -28,7 +28,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mission import Action, Scenario
-from wire.fleetnet import DONE_HZ, done_name, task_of
+from wire.fleetnet import DONE_HZ, done_fields, task_of
 from wire.framing import FrameReader, StreamReader
 from wire.ids import COMPANION_COMPONENT, sysid_of
 from wire.packing import PLANS, pack_frame, plan
@@ -372,10 +372,8 @@ class FleetLink:
             due = [j for j, u in enumerate(totals) if u > 0]
         if due:
             self._done_sent = totals
-            ms = int(now * 1000) & 0xFFFFFFFF  # wire.fleetnet.encode_done's messages, packed from their fields
-            for j in due:
-                self._send_fields(mavlink2.MAVLink_named_value_int_message, (ms, done_name(j).encode(), int(totals[j])),
-                                  now)
+            for fields in done_fields(int(now * 1000), totals, only=due):  # packed straight from the fields
+                self._send_fields(mavlink2.MAVLink_named_value_int_message, fields, now)
         if self._key is not None:  # .get: a Counter's missing key is a Python call (__missing__)
             if self.stats.get("unsigned"):
                 self._warn("unsigned", "fleet: unsigned frames refused: a peer without a key?")

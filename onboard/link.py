@@ -252,23 +252,14 @@ class Link:
 
     def send_fields(self, cls, fields, at: float | None = None) -> bool:
         """:meth:`send` of ``cls(*fields)``, packed by wire/packing.py (the same bytes, without
-        pymavlink's per-frame objects): the sends of every decision. :meth:`_out` written out."""
-        peer = self.peer
-        if peer is None:
+        pymavlink's per-frame objects): the sends of every decision."""
+        if self.peer is None:
             self.stats["tx_no_peer"] += 1
             return False
         mav = self.mav
         buf = pack_frame(mav, cls, fields)
         mav.seq = (mav.seq + 1) % 256
-        try:
-            self.sock.sendto(buf, peer)
-        except OSError:  # as in _out
-            self.stats["tx_errors"] += 1
-            return False
-        if self.tlog is not None and not carries_key(buf):
-            self.tlog.write(buf, self.clock.now() if at is None else at)
-        self.stats[(PLANS.get(cls) or plan(cls)).counter] += 1
-        return True
+        return self._out(buf, (PLANS.get(cls) or plan(cls)).counter, at)
 
     def _out(self, buf: bytes, counter: str, at: float | None) -> bool:
         try:

@@ -40,8 +40,14 @@ def task_of(name: str) -> int | None:
     return None if m is None else int(m.group(1))
 
 
-def encode_done(time_boot_ms: int, done, only=None) -> list:
-    """NAMED_VALUE_INT ``D{j}`` for every task j (or the tasks in ``only``) of the totals ``done``."""
+def done_fields(time_boot_ms: int, done, only=None) -> list[tuple]:
+    """The fields (time_boot_ms, name, value) of NAMED_VALUE_INT ``D{j}`` for every task j (or the
+    tasks in ``only``) of the totals ``done``: what a companion packs straight into frames."""
     ms = int(time_boot_ms) & 0xFFFFFFFF
     tasks = range(len(done)) if only is None else only
-    return [mavlink.MAVLink_named_value_int_message(ms, done_name(j).encode(), int(done[j])) for j in tasks]
+    return [(ms, done_name(j).encode(), int(done[j])) for j in tasks]
+
+
+def encode_done(time_boot_ms: int, done, only=None) -> list:
+    """:func:`done_fields` as pymavlink messages."""
+    return [mavlink.MAVLink_named_value_int_message(*f) for f in done_fields(time_boot_ms, done, only)]
