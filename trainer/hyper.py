@@ -196,6 +196,19 @@ PROFILES["imitate"] = dataclasses.replace(PROFILES["fast"], method="dagger", exp
                                           expert_workers=1)
 #: the profile of modn train when --profile is not given
 DEFAULT_PROFILE = "imitate"
+#: imitate's widths when the task cells are fixed: 64-wide layers fly paper-fixed's optimum as soon as 128-wide ones
+#: (first validation, ~10 s, 3 seeds each; docs/trainer.md, "Width") with a quarter of the multiply-adds, which is
+#: what the flight controller pays for every decision (docs/embedded.md)
+FIXED_TASKS_HIDDEN = (64, 64)
+
+
+def profile_for(name: str, scenario) -> Hyper:
+    """The defaults of profile ``name`` for ``scenario``: the profile itself, with imitate's layers narrowed to
+    FIXED_TASKS_HIDDEN where the task cells are fixed (random cells need the finer position features of 128)."""
+    base = PROFILES[name]
+    if name == "imitate" and scenario is not None and scenario.task_cells is not None:
+        base = dataclasses.replace(base, hidden=FIXED_TASKS_HIDDEN)
+    return base
 
 
 # ---------------------------------------------------------------------- argparse
@@ -233,8 +246,11 @@ def add_hyper_args(p: argparse.ArgumentParser) -> None:
         kind = {"int": int, "int | None": int, "float": float, "bool": _parse_bool, "str": str, "tuple[int, ...]": _parse_hidden}.get(str(f.type), _optional_float)
         show = lambda v: ",".join(map(str, v)) if isinstance(v, tuple) else v  # noqa: E731
         metavar = {"int": "N", "int | None": "N", "bool": "BOOL", "str": "MODE", "tuple[int, ...]": "W,W"}.get(str(f.type), "X")
+        default = show(getattr(fast, f.name))
+        if f.name == "hidden" and DEFAULT_PROFILE == "imitate":
+            default += f"; {show(FIXED_TASKS_HIDDEN)} where the task cells are fixed"
         g.add_argument(flag, dest=f.name, type=kind, default=None, metavar=metavar,
-                       help=f"{f.metadata['doc']} (default: {show(getattr(fast, f.name))} [{show(getattr(paper, f.name))}])")
+                       help=f"{f.metadata['doc']} (default: {default} [{show(getattr(paper, f.name))}])")
 
 
 def given_hyper(args: argparse.Namespace) -> dict[str, Any]:
@@ -242,6 +258,6 @@ def given_hyper(args: argparse.Namespace) -> dict[str, Any]:
     return {f.name: getattr(args, f.name) for f in dataclasses.fields(Hyper) if getattr(args, f.name, None) is not None}
 
 
-def hyper_from_args(args: argparse.Namespace) -> Hyper:
-    base = PROFILES[args.profile or DEFAULT_PROFILE]
-    return dataclasses.replace(base, **given_hyper(args))
+def hyper_from_args(args: argparse.Namespace, scenario=None) -> Hyper:
+    """The profile's defaults for ``scenario`` (:func:`profile_for`), then every flag the user set."""
+    return dataclasses.replace(profile_for(args.profile or DEFAULT_PROFILE, scenario), **given_hyper(args))

@@ -45,7 +45,7 @@ def _stop_steps(s, planner) -> float:
 
 def run(args) -> int:
     from mission.baselines import baseline
-    from trainer.hyper import PROFILES
+    from trainer.hyper import profile_for
     from trainer.run import Budget, check_method, train
     from export.bundle_writer import export_run
     from ground.fly import fly_mission, format_report
@@ -62,7 +62,7 @@ def run(args) -> int:
           f"battery {s.battery:g} units = {s.battery_wh:.1f} Wh, one step = {s.step_seconds:.2f} s; "
           f"the planner needs {planner.mean_steps:.2f} steps")
 
-    hyper = dataclasses.replace(PROFILES["imitate"], seed=args.seed, stop_success=1.0, stop_steps=_stop_steps(s, planner))
+    hyper = dataclasses.replace(profile_for("imitate", s), seed=args.seed, stop_success=1.0, stop_steps=_stop_steps(s, planner))
     check_method(s, hyper)  # a scenario the optimum expert cannot teach: exit 2 naming the alternative, before training
     print(f"\n[1/3] training -> {out / 'run'} (DAgger against the optimum, at most {args.time_budget:g} s; "
           f"it stops once the validation missions fly in {hyper.stop_steps:g} steps)")

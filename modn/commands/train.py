@@ -89,7 +89,7 @@ def run(args) -> int:
             print(f"note: {scenario.name} has random task cells; on the paper's state the networks learn them slowly "
                   "(docs/trainer.md, Results). --set reach_features=true adds the encoder's reach segment.",
                   file=sys.stderr)
-        summary = train(args.out, scenario, hyper_from_args(args), budget, progress=not args.no_progress,
+        summary = train(args.out, scenario, hyper_from_args(args, scenario), budget, progress=not args.no_progress,
                         tensorboard=args.tensorboard)
     from modn.calibration_args import keep_in_run
 

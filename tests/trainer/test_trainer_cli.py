@@ -112,3 +112,20 @@ def test_a_config_from_before_the_precision_field_reads_as_fp32():
     old = PROFILES["fast"].to_dict()
     del old["precision"]
     assert Hyper.from_dict(old).precision == "fp32"
+
+
+def test_the_default_widths_follow_the_scenario_and_a_given_width_wins():
+    """paper-fixed (fixed task cells) trains 64-wide networks by default, the size the flight controller's int8
+    target is judged on; random task cells keep 128; --hidden and another profile override the rule."""
+    import argparse
+
+    from mission import presets
+    from trainer.hyper import FIXED_TASKS_HIDDEN, PROFILES, add_hyper_args, hyper_from_args
+
+    p = argparse.ArgumentParser()
+    add_hyper_args(p)
+    fixed, random_cells = presets.get("paper-fixed"), presets.get("paper-random")
+    assert hyper_from_args(p.parse_args([]), fixed).hidden == FIXED_TASKS_HIDDEN == (64, 64)
+    assert hyper_from_args(p.parse_args([]), random_cells).hidden == PROFILES["imitate"].hidden == (128, 128)
+    assert hyper_from_args(p.parse_args(["--hidden", "32,32"]), fixed).hidden == (32, 32)
+    assert hyper_from_args(p.parse_args(["--profile", "wide"]), fixed).hidden == PROFILES["wide"].hidden
