@@ -117,6 +117,9 @@ def main() -> int:
     p.add_argument("--student-bundle", default=None, help="a paper-fixed student bundle (modn distill), measured too")
     p.add_argument("--quantised-bundle", default=None,
                    help="a paper-fixed bundle fine-tuned on the int8 grid (modn quantise), measured too")
+    p.add_argument("--grid8-reach", action="store_true",
+                   help="also an untrained grid-8 bundle with the reach segment (416 inputs instead of 182: the "
+                        "state grid-8 trains well on, docs/trainer.md)")
     p.add_argument("--repeats", type=int, default=2000, help="timed host decisions per kind")
     p.add_argument("--mcu-states", type=int, default=300, help="states run on each emulated board")
     p.add_argument("--out", default=None, help="write DIR/embedded.json and DIR/embedded.md")
@@ -128,6 +131,9 @@ def main() -> int:
             export_untrained(presets.get("grid-8"), g8, parity_states=500)
         rows = [one(Path(args.bundle), "paper-fixed", tmp, args.repeats, args.mcu_states),
                 one(g8, "grid-8 (K=26)", tmp, args.repeats, args.mcu_states)]
+        if args.grid8_reach:
+            export_untrained(presets.get("grid-8").replace(reach_features=True), tmp / "grid-8-reach", parity_states=500)
+            rows.append(one(tmp / "grid-8-reach", "grid-8 (K=26) + reach", tmp, args.repeats, args.mcu_states))
         if args.student_bundle:
             rows.append(one(Path(args.student_bundle), "paper-fixed 16x16", tmp, args.repeats, args.mcu_states))
         if args.quantised_bundle:

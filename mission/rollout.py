@@ -15,27 +15,44 @@ from .scenario import Scenario
 Policy = Callable[[MissionEnv], np.ndarray]
 
 
-def run_missions(s: Scenario, missions: Missions, policy: Policy) -> dict[str, np.ndarray]:
+def run_missions(s: Scenario, missions: Missions, policy: Policy, per_mission: bool = False) -> dict[str, np.ndarray]:
     """Fly every mission once with ``policy`` (a function of the env) in one vectorised env.
 
     Returns per-mission arrays: success, steps (failed missions count max_steps, as in the
     paper's metric), raw_steps, energy_used (per drone).
+
+    ``per_mission``: the policy's actions for a mission depend on that mission's state alone (a
+    greedy network, the planner; not random play, whose draws depend on the env's size). Ended
+    missions then leave the env whenever half of it has ended, so a few slow or looping missions
+    fly on alone instead of every mission to the step cap (the results are the same).
     """
     env = MissionEnv(s, num_envs=len(missions), autoreset=False)
     env.reset(missions=missions)
+    rows = np.arange(len(missions))  # the mission each slot of env flies
     success = np.zeros(len(missions), bool)
     steps = np.zeros(len(missions), np.int64)
     energy = np.zeros((len(missions), s.n_drones))
     for _ in range(s.max_steps):
         _, _, _, _, info = env.step(policy(env))
         ended = info["ended"]
-        success[ended] = info["success"][ended]
-        steps[ended] = info["steps"][ended]
-        energy[ended] = info["energy_used"][ended]
+        success[rows[ended]] = info["success"][ended]
+        steps[rows[ended]] = info["steps"][ended]
+        energy[rows[ended]] = info["energy_used"][ended]
         if not env.active.any():
             break
+        if per_mission and 2 * env.active.sum() <= env.num_envs:
+            env, rows = _still_flying(env, rows)
     return {"success": success, "raw_steps": steps, "steps": np.where(success, steps, s.max_steps),
             "energy_used": energy}
+
+
+def _still_flying(env: MissionEnv, rows: np.ndarray) -> tuple[MissionEnv, np.ndarray]:
+    """A smaller env holding only the active missions of ``env``, exactly where they are."""
+    keep = np.flatnonzero(env.active)
+    state = env.get_state()
+    smaller = MissionEnv(env.scenario, num_envs=len(keep), autoreset=False)
+    smaller.set_state({k: (v if k == "rng" else v[keep]) for k, v in state.items()})
+    return smaller, rows[keep]
 
 
 def _repeat_env(env: MissionEnv, copies: int) -> MissionEnv:

@@ -72,7 +72,7 @@ def evaluate_greedy(s: Scenario, qnet: StackedQNet, n: int, split: str = "test")
     was_training = qnet.training
     qnet.eval()
     try:
-        result = run_missions(s, eval_missions(s, n, split), greedy_policy(qnet))
+        result = run_missions(s, eval_missions(s, n, split), greedy_policy(qnet), per_mission=True)
     finally:
         qnet.train(was_training)
     return report_dict(summarize(s, "greedy", result))

@@ -188,11 +188,13 @@ PROFILES["wide"] = dataclasses.replace(PROFILES["fast"], hidden=(128, 128), batc
 
 # learning from the optimum (DAgger; docs/trainer.md, "Learning from the optimum"): the default of modn train
 # (replay ratio 0.25: labels, not gradient steps, are what it lacks; 1.0 reached 98 % in 120 s where
-# 0.25 reached 100 % at 8.07 steps; lr halves every 150 000 transitions for the last fraction of a step)
+# 0.25 reached 100 % at 8.07 steps; lr halves every 150 000 transitions for the last fraction of a step;
+# 1000 validation missions: a snapshot whose greedy networks loop on one mission in a few thousand is not
+# handed out, and the pick among snapshots ~0.1 step apart is not left to the noise of 200 missions)
 PROFILES["imitate"] = dataclasses.replace(PROFILES["fast"], method="dagger", expert="optimum", replay_ratio=0.25,
                                           hidden=(128, 128), eps_start=0.05, eps_decay=0.0, eps_floor=0.05,
                                           buffer_size=200_000, augment="off", lr_half_life=150_000.0,
-                                          eval_missions=200, ties="learner", ema=0.999, greedy_envs=4,
+                                          eval_missions=1000, ties="learner", ema=0.999, greedy_envs=4,
                                           expert_workers=1)
 #: the profile of modn train when --profile is not given
 DEFAULT_PROFILE = "imitate"
