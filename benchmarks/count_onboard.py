@@ -8,6 +8,11 @@ autopilot+fleet scene (own datagram parsed, then ``agent.tick()``) run inside
 (total Ir / decisions = instructions per decision; the peers' fleet frames are made and parsed
 between decisions, outside the count; the first decision includes the lazily built tables).
 ``PYTHONPATH=TREE`` counts an earlier source tree with the same scene.
+
+Telemetry in -> command out, counted apart: add ``--dump-before=builtin_ascii
+--dump-after=functools_reduce``; the position target's send is followed by ``ascii(0)`` (a C
+function nothing else in a decision calls), so each decision leaves two dumps, the span up to
+the command and the rest of the tick (summed: the whole decision).
 """
 from __future__ import annotations
 
@@ -46,6 +51,15 @@ def main() -> int:
     walk = np.random.default_rng(0).integers(-1, 2, size=(args.decisions, s.n_drones, 2))
     walk[0] = 0
     cells = np.clip(np.cumsum(walk, axis=0) + np.array(s.base_xy), 0, s.grid_size - 1)
+
+    send = link.position_target
+
+    def position_target(*args):  # the command is out: a dump here (see the module doc)
+        sent = send(*args)
+        ascii(0)
+        return sent
+
+    link.position_target = position_target
 
     def decision(_a, _b):
         link.poll(0.0)

@@ -10,7 +10,7 @@ from typing import NamedTuple
 import numpy as np
 
 from mission import Action, Scenario
-from mission.encoder import column_scales, encode
+from mission.encoder import column_scales, encode, obs_size
 from wire.fleetnet import HOLD_ACTION, PARK_ACTION
 
 from .shield import Shield, Verdict
@@ -25,11 +25,18 @@ class Decision(NamedTuple):
     why: str               # 'hold', 'non-finite', 'park' or 'policy'
 
 
+#: the largest observation encoded from the plain lists: each value costs ~1.4 k instructions there,
+#: mission.encoder's numpy path ~70 k in all (callgrind: 60 k vs 71 k at 28 values, paper-fixed;
+#: 263 k vs 74 k at 182, grid-8), so the lists pay only for the smallest fleets
+PLAIN_ENCODE_MAX = 32
+
+
 @lru_cache(maxsize=64)
 def _plain_scales(s: Scenario) -> tuple[list, list] | None:
     """mission.encoder's one-multiply scales of one state as Python floats, split before the
-    batteries (which are clipped); None where that path does not apply (one-hot actions, reach)."""
-    if s.action_encoding != "scaled" or s.reach_features:
+    batteries (which are clipped); None where that path does not apply (one-hot actions, reach)
+    or costs more than the array path (more than PLAIN_ENCODE_MAX values)."""
+    if s.action_encoding != "scaled" or s.reach_features or obs_size(s) > PLAIN_ENCODE_MAX:
         return None
     scale, lo = column_scales(s)
     return scale[:lo].tolist(), scale[lo:].tolist()

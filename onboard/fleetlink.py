@@ -340,13 +340,17 @@ class FleetLink:
             self.tlog.write(buf, now)
         self.stats[counter] += 1
 
-    def tick(self, now: float) -> str | None:
-        """Share what is new of the own drone; returns a line for the operator when the fleet
-        network falls silent or comes back."""
+    def take_in(self, now: float) -> None:
+        """Credit the own vehicle's newly counted task units to the board (before a decision reads it)."""
         own = self.autopilot.own
-        row = self.board.done[self.drone]
         if own.image_count >= 0:
             self.progress.update(own.image_count, own.image_ms / 1000.0, self.board, self.drone)
+
+    def tick(self, now: float) -> str | None:
+        """Share what is new of the own drone (after :meth:`take_in`: its totals as credited);
+        returns a line for the operator when the fleet network falls silent or comes back."""
+        own = self.autopilot.own
+        row = self.board.done[self.drone]
         if now >= self._next_beat:
             self._next_beat = now + 1.0
             self._send_fields(mavlink2.MAVLink_heartbeat_message, COMPANION_HEARTBEAT, now)

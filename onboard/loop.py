@@ -169,19 +169,16 @@ class Agent:
         return c.heartbeat_timeout_s + c.vehicle_fs_timeout_s + c.vehicle_fs_loiter_s
 
     def tick(self) -> None:
+        """One pass: the phase's work (in the mission, the step's decision and its command),
+        then what keeps the links alive. The command goes out first: the probe, the heartbeat
+        and the fleet publications (five signed frames) wait until it has left, as nothing the
+        decision reads depends on them (docs/benchmarks.md, issue 27's latency)."""
         now = self.link.clock.now()
         if self.link.one_brain.conflict is not None and not self.finished:
             return self._refuse(now)
-        if self.link.clock.synced:
-            self.link.one_brain.probe(now, self.link.ping)  # a twin hears our vehicle's answers (onboard/one_brain.py)
-        if self.link.clock.synced and now >= self._next_heartbeat:
-            self.link.heartbeat()
-            self._next_heartbeat = now + 1.0
-        if self.fleet is not None and self.link.clock.synced:
-            note = self.fleet.tick(now)
-            if note is not None:
-                self.log.write({"t": round(now, 3), "note": note})
-                self.say(S.MAV_SEVERITY_WARNING if "silent" in note else S.MAV_SEVERITY_INFO, note)
+        synced = self.link.clock.synced
+        if self.fleet is not None and synced:
+            self.fleet.take_in(now)  # the own vehicle's task units onto the board the decision reads
         try:
             getattr(self, _TICK[self.phase._value_])(now)  # _value_: without Enum's property call
         except BundleMismatch as exc:
@@ -190,6 +187,20 @@ class Agent:
             self.counts["exceptions"] += 1
             self.log.write({"t": now, "error": repr(exc), "traceback": traceback.format_exc(limit=4)})
             self._failsafe(f"exception: {exc!r}", now)
+        if synced:
+            self._keep_alive(now)
+
+    def _keep_alive(self, now: float) -> None:
+        """The one-brain probe, our heartbeat and the fleet publication (with its note for the operator)."""
+        self.link.one_brain.probe(now, self.link.ping)  # a twin hears our vehicle's answers (onboard/one_brain.py)
+        if now >= self._next_heartbeat:
+            self.link.heartbeat()
+            self._next_heartbeat = now + 1.0
+        if self.fleet is not None:
+            note = self.fleet.tick(now)
+            if note is not None:
+                self.log.write({"t": round(now, 3), "note": note})
+                self.say(S.MAV_SEVERITY_WARNING if "silent" in note else S.MAV_SEVERITY_INFO, note)
 
     def _enter(self, phase: Phase, reason: str, now: float) -> None:
         self.phase, self.reason, self._phase_since = phase, reason, now

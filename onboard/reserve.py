@@ -138,6 +138,7 @@ class ReserveEstimator:
         self.used0 = 0.0                  # energy used at that decision's reading, plus the hover until it
         self.settled = 0.0                # model energy of the actions older than the window
         self.recent: list[tuple] = []  # (start t, model energy, share of the step in forward flight)
+        self._whole: list[float] = []  # recent[i]'s energy once recent[i + 1] is decided (predicted_by)
         self.steps = 0                    # actions committed
         self.overrun = 0.0                # steps lost between decisions (intervals beyond one step)
         self.max_overrun = 0.0
@@ -146,11 +147,20 @@ class ReserveEstimator:
         self._budget, self._q0, self._min_move = error_budget(s), PRIOR_STEPS * s.p_hover, min_move_energy(s)
 
     def predicted_by(self, t_b: float, now: float) -> float:
-        """Q: the model energy surely drawn by ``t_b`` since the first decision (units)."""
+        """Q: the model energy surely drawn by ``t_b`` since the first decision (units).
+
+        An action followed by a decision at or before ``t_b`` has drawn all it will: its
+        ``_drawn`` is the one worked out when that decision committed (the same float, as
+        ``min(t_b, x)`` is ``x`` for every time ``x`` it reads); only the others (the last one,
+        or all after an old reading) are computed here. The sum runs in the same order."""
         q = self.settled
-        ends = [a[0] for a in self.recent[1:]] + [now]
-        for (start, energy, fly), nxt in zip(self.recent, ends):
-            q += self._drawn(start, energy, fly, nxt, t_b)
+        recent, whole = self.recent, self._whole
+        last = len(recent) - 1
+        for i, (start, energy, fly) in enumerate(recent):
+            if i < last and recent[i + 1][0] <= t_b:
+                q += whole[i]
+            else:
+                q += self._drawn(start, energy, fly, recent[i + 1][0] if i < last else now, t_b)
         return q
 
     def _drawn(self, start: float, energy: float, fly: float, nxt: float, t_b: float) -> float:
@@ -198,10 +208,12 @@ class ReserveEstimator:
             self.overrun += over
             self.max_overrun = max(self.max_overrun, over)
         energy, fly = step_profile(s, pos, int(executed))
+        if self.recent:  # the previous action is followed now: all it draws is known
+            self._whole.append(self._drawn(*self.recent[-1], float(t), math.inf))
         self.recent.append((float(t), energy, fly))
         if len(self.recent) > WINDOW:  # ended long before any reading that is fresh enough to use
-            old = self.recent.pop(0)
-            self.settled += self._drawn(*old, self.recent[0][0], math.inf)
+            self.recent.pop(0)
+            self.settled += self._whole.pop(0)
         self.steps += 1
 
     def to_log(self) -> dict:

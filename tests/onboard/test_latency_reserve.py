@@ -58,3 +58,35 @@ def test_bound_in_plain_floats_is_the_array_bound(name):
             rate = (est.overrun + PRIOR_LATE_STEPS) / (est.steps + PRIOR_LATE_N)
             assert late == float(late_share(s, rate)), i
         est.commit(t, rng.integers(0, s.grid_size, size=2), int(rng.integers(0, 10)), battery, age)
+
+
+def _predicted_afresh(est, t_b, now):
+    """Q as computed before the finished actions' energies were kept: every action's _drawn anew."""
+    q = est.settled
+    ends = [a[0] for a in est.recent[1:]] + [now]
+    for (start, energy, fly), nxt in zip(est.recent, ends):
+        q += est._drawn(start, energy, fly, nxt, t_b)
+    return q
+
+
+@pytest.mark.parametrize("name", ["paper-fixed", "grid-8"])
+def test_predicted_energy_of_finished_actions_is_kept_exactly(name):
+    """predicted_by reuses the energy of actions that ended before the reading: the same float as
+    working every action out again, for fresh readings, old ones (older than several decisions)
+    and late or early decisions, and the window's settled sum alike."""
+    from onboard.reserve import WINDOW, ReserveEstimator
+
+    s = presets.get(name)
+    rng = np.random.default_rng(5)
+    est = ReserveEstimator(s)
+    t = 0.0
+    for i in range(200):
+        t += s.step_seconds * float(rng.choice([0.4, 1.0, 1.0, 1.7, 3.0]))
+        for age in (0.0, 0.1, s.step_seconds * 0.99, s.step_seconds * 2.5, s.step_seconds * (WINDOW + 1)):
+            assert est.predicted_by(t - age, t) == _predicted_afresh(est, t - age, t), (i, age)
+        pos, a, battery = rng.integers(0, s.grid_size, size=2), int(rng.integers(0, 10)), s.battery - i * 0.1
+        before, settled = list(est.recent), est.settled
+        est.commit(t, pos, a, battery, 0.1)
+        if len(before) == WINDOW:  # the oldest left the window: its energy, as the commit once computed it
+            assert est.settled == settled + est._drawn(*before[0], before[1][0], math.inf), i
+    assert est.settled > 0 and len(est.recent) == WINDOW
