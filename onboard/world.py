@@ -122,7 +122,9 @@ class WorldModel:
             raise BundleMismatch(f"the fleet flies {board.count} tasks, the bundle's scenario has {s.n_tasks}")
         # the board changes a few times per mission and is read every decision: the arrays are
         # rebuilt (and checked) only when a cell or a remaining length differs from the last read
-        key = (tuple([board.cells[j] for j in range(s.n_tasks)]), tuple([board.remaining[j] for j in range(s.n_tasks)]))
+        # (each read once: the fleet's board computes ``remaining`` in a property, a call per read)
+        cells, remaining = board.cells, board.remaining
+        key = (tuple([cells[j] for j in range(s.n_tasks)]), tuple([remaining[j] for j in range(s.n_tasks)]))
         if key != self._tasks_key:
             self._tasks = self._task_arrays(board)
             self._tasks_key = key
@@ -160,6 +162,7 @@ class WorldModel:
         if self._vehicles is None or self._vehicles[0] is not link.vehicles:
             self._vehicles = (link.vehicles, [link.vehicles[k + 1] for k in range(K)])
         inf, full, jpu = math.inf, s.battery, self._jpu
+        own, all_fresh, p_limit, b_limit = self.drone, not self.peers_may_age, self._p_limit, self._b_limit
         cells, battery, ages = [], [], []
         bad = None if problem is None else ()  # the first problem's row (() when none is looked for)
         for k, v in enumerate(self._vehicles[1]):
@@ -172,8 +175,7 @@ class WorldModel:
                 except (ValueError, OverflowError):  # NaN, infinity: as _cell does
                     cell = _cell(s, north, east)
                 if bad is None and (not in_grid(s, north, east) or (
-                        (not self.peers_may_age or k == self.drone)
-                        and (p_age > self._p_limit or b_age > self._b_limit))):
+                        (all_fresh or k == own) and (p_age > p_limit or b_age > b_limit))):
                     bad = (k, True, p_age, b_age, north, east)
             else:
                 cell = self._unheard_cell  # placed at (0, 0) north, east, as the array version does
@@ -182,7 +184,7 @@ class WorldModel:
             cells.append(cell)
             battery.append(full - v.energy_consumed_hj * 100.0 / jpu)
             ages.append(b_age if b_age > p_age else p_age)  # noqa: FURB136 - max(p_age, b_age) without the call
-            if k == self.drone:
+            if k == own:
                 own_b_age = b_age
         if bad:
             problem = self._problem(*bad)

@@ -49,6 +49,7 @@ class DecodePlan(NamedTuple):
 
     cls: type
     unpack: Callable       # the type's struct unpack of a payload of exactly ``size`` bytes
+    unpack_from: Callable  # the same, of ``size`` bytes of a buffer from an offset
     size: int
     crc_extra: bytes
     fields: Callable       # the unpacked tuple -> the constructor's arguments (wire order -> field order)
@@ -73,7 +74,7 @@ def _decode_plan(msgid: int) -> DecodePlan | None:
     size = cls.unpacker.size
     zero = list(pick(cls.unpacker.unpack(bytes(size))))
     strings = tuple(i for i, v in enumerate(zero) if isinstance(v, bytes))
-    return DecodePlan(cls, cls.unpacker.unpack, size, bytes((cls.crc_extra,)), pick, strings)
+    return DecodePlan(cls, cls.unpacker.unpack, cls.unpacker.unpack_from, size, bytes((cls.crc_extra,)), pick, strings)
 
 
 def _plan_of(msgid: int) -> DecodePlan | None:
@@ -89,11 +90,12 @@ def _checked_values(raw: bytearray, plan: DecodePlan, msgid: int, mlen: int) -> 
     raises pymavlink's MAVError (as its decode does)."""
     end = HEADER_LEN_V2 + mlen
     crc = raw[end] | raw[end + 1] << 8
-    if crc != crc16(bytes(raw[1:end]) + plan.crc_extra) and not mavlink.MAVLINK_IGNORE_CRC:
+    # the CRC and struct read the bytearray's slices as they are (no bytes() copy of each first)
+    if crc != crc16(raw[1:end] + plan.crc_extra) and not mavlink.MAVLINK_IGNORE_CRC:
         raise mavlink.MAVError(f"invalid MAVLink CRC in msgID {msgid}")
     if mlen < plan.size:  # MAVLink 2 truncated the trailing zeros
-        return plan.unpack(bytes(raw[HEADER_LEN_V2:end]) + bytes(plan.size - mlen)), crc
-    return plan.unpack(bytes(raw[HEADER_LEN_V2:HEADER_LEN_V2 + plan.size])), crc
+        return plan.unpack(raw[HEADER_LEN_V2:end] + bytes(plan.size - mlen)), crc
+    return plan.unpack_from(raw, HEADER_LEN_V2), crc
 
 
 def decode(decoder, raw: bytearray):
