@@ -102,9 +102,8 @@ C_SEGMENTS = {
     "remaining": ("MODN_N_TASKS", "for (j = 0; j < MODN_N_TASKS; ++j) obs[o++] = MODN_REMAINING_F[s->remaining[j]];"),
     "battery": ("MODN_N_DRONES", "for (k = 0; k < MODN_N_DRONES; ++k) { const float b = s->battery[k] * MODN_INV_BATTERY_F; "
                 "obs[o++] = b < -1.0f ? -1.0f : (b > 1.0f ? 1.0f : b); }"),
-    "reach": ("9 * MODN_N_DRONES", "for (k = 0; k < MODN_N_DRONES; ++k) for (j = 0; j < 9; ++j) obs[o++] = MODN_SPAN_F["
-              "nearest_open_task(s, clampi(s->drone_xy[k][0] + DX[j], 0, MODN_GRID - 1), "
-              "clampi(s->drone_xy[k][1] + DY[j], 0, MODN_GRID - 1))];"),
+    "reach": ("9 * MODN_N_DRONES", "{ unsigned char field[MODN_GRID * MODN_GRID]; open_task_field(s, field); "
+              "for (k = 0; k < MODN_N_DRONES; ++k) for (j = 0; j < 9; ++j) obs[o++] = MODN_SPAN_F[MODN_REACH_AT(field, s, k, j)]; }"),
 }
 
 
@@ -118,9 +117,8 @@ C_SEGMENTS_Q = {
     "remaining": "for (j = 0; j < MODN_N_TASKS; ++j) xs[o++] = MODN_REMAINING_Q[s->remaining[j]];",
     "battery": "for (k = 0; k < MODN_N_DRONES; ++k) { float b = s->battery[k] * MODN_INV_BATTERY_F; "
                "b = b < -1.0f ? -1.0f : (b > 1.0f ? 1.0f : b); xs[o++] = (int32_t)q16(b * MODN_INV0); }",
-    "reach": "for (k = 0; k < MODN_N_DRONES; ++k) for (j = 0; j < 9; ++j) xs[o++] = MODN_SPAN_Q["
-             "nearest_open_task(s, clampi(s->drone_xy[k][0] + DX[j], 0, MODN_GRID - 1), "
-             "clampi(s->drone_xy[k][1] + DY[j], 0, MODN_GRID - 1))];",
+    "reach": "{ unsigned char field[MODN_GRID * MODN_GRID]; open_task_field(s, field); "
+             "for (k = 0; k < MODN_N_DRONES; ++k) for (j = 0; j < 9; ++j) xs[o++] = MODN_SPAN_Q[MODN_REACH_AT(field, s, k, j)]; }",
 }
 
 

@@ -13,6 +13,7 @@ from export.targets.build import export_target
 from export.targets.host_c import CPolicy, compile_shared, find_cc
 from export.targets.states import onboard_decisions, sample_world_states
 from mission import presets
+from mission.encoder import encode, layout
 from mission.errors import InputError
 from modn.cli import main
 from onboard.bundle import sha256_file
@@ -178,6 +179,26 @@ def test_reach_and_onehot_encoders(tmp_path):
     m = export_target(tmp_path / "b", tmp_path / "c", "c", parity_states=300)
     par = m["targets"]["c"]["parity"]
     assert par["passed"] and par["encoder_max_float32_steps"] == 0 and par["decide_mismatch"] == 0
+
+
+def test_reach_segment_equals_the_python_encoder_on_any_board(tmp_path):
+    """The C encoder's distance field (two sweeps) against mission.encoder's table look-ups: tasks in
+    corners, on one cell together, some or all finished, drones on the edges (their moves clipped)."""
+    s = presets.get("paper-random").replace(grid_size=7, n_drones=3, n_tasks=5, reach_features=True)
+    export_untrained(s, tmp_path / "b", parity_states=50)
+    export_target(tmp_path / "b", tmp_path / "c", "c", parity_states=50)
+    lib = _lib(tmp_path / "c", tmp_path)
+    rng, n = np.random.default_rng(5), s.grid_size
+    reach = next(seg for seg in layout(s) if seg["name"] == "reach")
+    at = slice(reach["offset"], reach["offset"] + reach["size"])
+    for i in range(400):
+        task_xy = rng.integers(0, n, size=(s.n_tasks, 2))
+        if i % 4 == 0:
+            task_xy[:] = task_xy[0]                      # every task on one cell
+        pos = rng.choice([0, n - 1, int(rng.integers(0, n))], size=(s.n_drones, 2))
+        remaining = rng.integers(0, s.task_length + 1, size=s.n_tasks) * (i % 5 != 0)  # all finished every 5th
+        args = (task_xy, pos, rng.integers(0, 10, size=s.n_drones), remaining, np.full(s.n_drones, s.battery))
+        assert np.array_equal(lib.encode(lib.state(*args))[at], encode(s, *args)[at]), (i, args)
 
 
 def test_cli_export_target_and_its_errors(bundle, tmp_path, capsys):

@@ -301,22 +301,41 @@ static const signed char DX[10] = {0, 0, -1, 1, -1, 1, -1, 1, 0, 0};
 static const signed char DY[10] = {-1, 1, 0, 0, -1, -1, 1, 1, 0, 0};
 
 static int clampi(int v, int lo, int hi) { return v < lo ? lo : (v > hi ? hi : v); }
-static int absi(int v) { return v < 0 ? -v : v; }
 
-/* steps from the cell (x, y) to the nearest open task, MODN_GRID - 1 when none is open */
-static int nearest_open_task(const struct modn_state *s, int x, int y)
+static void relax(unsigned char *f, int at, int x, int y)
 {
-    int j, best = MODN_GRID - 1;
-    for (j = 0; j < MODN_N_TASKS; ++j) {
-        if (s->remaining[j] > 0) {
-            int ddx = absi(x - s->task_xy[j][0]), ddy = absi(y - s->task_xy[j][1]);
-            int d = ddx > ddy ? ddx : ddy;
-            if (d < best)
-                best = d;
-        }
-    }
-    return best;
+    if (x >= 0 && x < MODN_GRID && y >= 0 && y < MODN_GRID && f[x * MODN_GRID + y] + 1 < f[at])
+        f[at] = (unsigned char)(f[x * MODN_GRID + y] + 1);
 }
+
+/* field[x * MODN_GRID + y]: Chebyshev steps from the cell (x, y) to the nearest open task,
+   MODN_GRID - 1 when none is open (no cell of the grid is farther from another). One forward and
+   one backward sweep over the cells, each looking at the four neighbours already swept, give the
+   exact chessboard distance (Rosenfeld and Pfaltz's two-pass transform): a few hundred compares a
+   decision instead of drones x 9 x tasks distances (grid-8: 26 x 9 x 26). */
+static void open_task_field(const struct modn_state *s, unsigned char *field)
+{
+    int c, j, x, y;
+    for (c = 0; c < MODN_GRID * MODN_GRID; ++c)
+        field[c] = MODN_GRID - 1;
+    for (j = 0; j < MODN_N_TASKS; ++j)
+        if (s->remaining[j] > 0)
+            field[s->task_xy[j][0] * MODN_GRID + s->task_xy[j][1]] = 0;
+    for (x = 0; x < MODN_GRID; ++x)
+        for (y = 0; y < MODN_GRID; ++y) {
+            c = x * MODN_GRID + y;
+            relax(field, c, x - 1, y - 1); relax(field, c, x - 1, y); relax(field, c, x - 1, y + 1); relax(field, c, x, y - 1);
+        }
+    for (x = MODN_GRID - 1; x >= 0; --x)
+        for (y = MODN_GRID - 1; y >= 0; --y) {
+            c = x * MODN_GRID + y;
+            relax(field, c, x + 1, y + 1); relax(field, c, x + 1, y); relax(field, c, x + 1, y - 1); relax(field, c, x, y + 1);
+        }
+}
+
+/* the field read at the cell action j of drone k lands on (clipped at the edge, as the grid world clips) */
+#define MODN_REACH_AT(field, s, k, j) \
+    (field)[clampi((s)->drone_xy[k][0] + DX[j], 0, MODN_GRID - 1) * MODN_GRID + clampi((s)->drone_xy[k][1] + DY[j], 0, MODN_GRID - 1)]
 #endif
 
 int modn_encode(const struct modn_state *s, float *obs)
