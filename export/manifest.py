@@ -12,6 +12,7 @@ from typing import Any
 from mission import Scenario, action_table
 from mission.encoder import ENCODER_VERSION, layout, obs_size
 from mission.geo import home_latlon
+from mission.loopguard import stall_limit
 from onboard.bundle import BUNDLE_FORMAT, SCHEMA_VERSION, WEIGHTS
 
 ENCODER_NOTES = ("float32 vector from mission.encoder.encode; every drone sees the same global state; "
@@ -71,6 +72,9 @@ def build_manifest(s: Scenario, network: dict[str, Any], files: dict[str, dict],
         },
         "actions": action_table(),
         "network": network,
+        # the rule the policy was evaluated with, applied by the companion (mission.loopguard)
+        "loop_guard": {"stall_limit": stall_limit(s),
+                       "rule": "after stall_limit decisions without a task unit done, the planner flies the mission"},
         "geo": geo_section(s),
         "onnx": onnx,
         "files": files,

@@ -22,7 +22,9 @@ from pathlib import Path
 import numpy as np
 
 from mission import MissionEnv, Missions, Scenario, sample_missions
+from mission.baselines import planner_policy
 from mission.errors import InputError
+from mission.loopguard import StallCounter
 from wire.address import free_udp_port
 from onboard.runtime import load_bundle
 from onboard.reserve import late_share_exact, ratio_bound_exact
@@ -44,8 +46,14 @@ def simulate(runtime, s: Scenario, missions: Missions, margin: float, max_steps:
     env = MissionEnv(s, num_envs=1, autoreset=False)
     obs, _ = env.reset(missions=missions)
     vetoes, info, terminated = 0, None, np.zeros(1, bool)
+    guard = None if runtime.stall_limit is None else StallCounter(runtime.stall_limit)  # as each Agent keeps it
+    handed_at = None
     for step in range(max_steps):
-        greedy = runtime.q_fleet(obs)[:, 0, :].argmax(axis=-1)[None]  # (1, K)
+        if guard is not None and guard.update(env.remaining.sum(axis=1))[0]:
+            handed_at = step if handed_at is None else handed_at
+            greedy = planner_policy(env)
+        else:
+            greedy = runtime.q_fleet(obs)[:, 0, :].argmax(axis=-1)[None]  # (1, K)
         # the adaptive reserve as the agents keep it, where the measured energy is the model's (onboard/reserve.py)
         ratio, late = ratio_bound_exact(s, s.battery - env.battery), late_share_exact(s, step)
         executed, vetoed = shield_actions(s, env.pos, env.battery, greedy, margin, ratio, late)
@@ -58,6 +66,7 @@ def simulate(runtime, s: Scenario, missions: Missions, margin: float, max_steps:
         "completed": bool(terminated[0]), "success": bool(info["success"][0]), "steps": int(info["steps"][0]),
         "tasks_done": int((env.remaining[0] == 0).sum()), "energy_left": np.round(env.battery[0], 3).tolist(),
         "reserve_violations": int((env.battery[0] < ret - 1e-9).sum()), "vetoes": vetoes,
+        "loop_guard_step": handed_at,
     }
 
 

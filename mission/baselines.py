@@ -31,20 +31,24 @@ def random_policy(rng: np.random.Generator) -> Policy:
 
 
 def planner_policy(env: MissionEnv) -> np.ndarray:
-    s = env.scenario
+    return planner_actions(env.scenario, env.task_xy, env.remaining, env.pos)
+
+
+def planner_actions(s: Scenario, task_xy: np.ndarray, remaining: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    """The planner's actions (E, K) from the board alone: task cells (E, Kt, 2), remaining units
+    (E, Kt) and drone cells (E, K, 2) -- what a companion holds too (onboard.loop's loop guard)."""
     K, Kt = s.n_drones, s.n_tasks
     owner = np.arange(Kt) % K                                          # task j belongs to drone j mod K
     mine = (owner[None, None, :] == np.arange(K)[None, :, None])      # (1, K, Kt)
-    open_ = (env.remaining > 0)[:, None, :] & mine                    # (E, K, Kt)
-    pos = env.pos
-    dist = np.abs(env.task_xy[:, None, :, :] - pos[:, :, None, :]).max(axis=-1)  # (E, K, Kt)
+    open_ = (remaining > 0)[:, None, :] & mine                        # (E, K, Kt)
+    dist = np.abs(task_xy[:, None, :, :] - pos[:, :, None, :]).max(axis=-1)  # (E, K, Kt)
     dist = np.where(open_, dist, np.iinfo(np.int64).max)
     target = dist.argmin(axis=2)                                      # nearest open task of each drone
     has_work = open_.any(axis=2)
-    txy = np.take_along_axis(env.task_xy, target[..., None].repeat(2, axis=-1), axis=1)
+    txy = np.take_along_axis(task_xy, target[..., None].repeat(2, axis=-1), axis=1)
     at_task = np.all(pos == txy, axis=-1)
     go = step_towards(pos, txy)
-    home = s.home_actions[env.cell]
+    home = s.home_actions[pos[..., 0] * s.grid_size + pos[..., 1]]
     return np.where(has_work, np.where(at_task, int(Action.EXECUTE), go), home)
 
 

@@ -41,18 +41,21 @@ def run_missions(s: Scenario, missions: Missions, policy: Policy, per_mission: b
         if not env.active.any():
             break
         if per_mission and 2 * env.active.sum() <= env.num_envs:
-            env, rows = _still_flying(env, rows)
+            env, rows, kept = _still_flying(env, rows)
+            if hasattr(policy, "keep"):  # a policy that remembers its missions (mission.loopguard)
+                policy.keep(kept)
     return {"success": success, "raw_steps": steps, "steps": np.where(success, steps, s.max_steps),
             "energy_used": energy}
 
 
-def _still_flying(env: MissionEnv, rows: np.ndarray) -> tuple[MissionEnv, np.ndarray]:
-    """A smaller env holding only the active missions of ``env``, exactly where they are."""
+def _still_flying(env: MissionEnv, rows: np.ndarray) -> tuple[MissionEnv, np.ndarray, np.ndarray]:
+    """A smaller env holding only the active missions of ``env``, exactly where they are; the
+    missions' rows, and the slots of ``env`` it kept."""
     keep = np.flatnonzero(env.active)
     state = env.get_state()
     smaller = MissionEnv(env.scenario, num_envs=len(keep), autoreset=False)
     smaller.set_state({k: (v if k == "rng" else v[keep]) for k, v in state.items()})
-    return smaller, rows[keep]
+    return smaller, rows[keep], keep
 
 
 def _repeat_env(env: MissionEnv, copies: int) -> MissionEnv:

@@ -68,6 +68,7 @@ MAX_JSON_DEPTH = 32
 MAX_LAYER_WIDTH = 1 << 16
 MAX_HIDDEN_LAYERS = 64
 MAX_DRONES = 250  # MAVLink system ids, docs/mavlink.md
+MAX_STALL_LIMIT = 1 << 20  # decisions; a mission is far shorter (mission.loopguard.stall_limit)
 _HEX = frozenset("0123456789abcdef")
 
 
@@ -169,6 +170,11 @@ def check_sections(manifest: dict[str, Any], where: str) -> None:
         if not (isinstance(entry, dict) and _is_sha256(entry.get("sha256")) and entry.get("dtype") == "float32"
                 and isinstance(shape, list) and 1 <= len(shape) <= 2 and all(_is_int(d, 0, MAX_LAYER_WIDTH) for d in shape)):
             bad(f"arrays[{key!r}] needs a shape (1 or 2 sizes), dtype float32 and a 64-hex-digit sha256")
+    if "loop_guard" in manifest:
+        guard = manifest["loop_guard"]
+        if not (isinstance(guard, dict) and _is_int(guard.get("stall_limit"), 1, MAX_STALL_LIMIT)):
+            bad(f"loop_guard section needs an integer stall_limit in [1, {MAX_STALL_LIMIT}] (decisions without "
+                f"a task unit done before the planner takes over)")
     if "onnx" in manifest:
         check_onnx_section(manifest, where)
 

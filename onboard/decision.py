@@ -10,7 +10,9 @@ from typing import NamedTuple
 import numpy as np
 
 from mission import Action, Scenario
+from mission.baselines import planner_actions
 from mission.encoder import column_scales, encode, obs_size
+from mission.loopguard import StallCounter
 from wire.fleetnet import HOLD_ACTION, PARK_ACTION
 
 from .shield import Shield, Verdict
@@ -22,7 +24,7 @@ class Decision(NamedTuple):
     chosen: int | None
     executed: int          # the grid action flown; HOLD_ACTION / PARK_ACTION for a hold or a park
     verdict: Verdict | None
-    why: str               # 'hold', 'non-finite', 'park' or 'policy'
+    why: str               # 'hold', 'non-finite', 'park', 'policy' or 'planner' (the loop guard's handover)
 
 
 #: the largest observation encoded from the plain lists: each value costs ~1.4 k instructions there,
@@ -59,17 +61,34 @@ def encode_state(s: Scenario, state: WorldState) -> np.ndarray:
     return np.array(x, np.float32)
 
 
-def decide(rt, shield: Shield, s: Scenario, drone: int, state: WorldState) -> Decision:
+def planner_choice(s: Scenario, drone: int, state: WorldState) -> int:
+    """The planner's action for ``drone`` on the board the companion holds (mission.baselines)."""
+    return int(planner_actions(s, state.task_xy[None], state.remaining[None], state.pos[None])[0, drone])
+
+
+def decide(rt, shield: Shield, s: Scenario, drone: int, state: WorldState,
+           guard: StallCounter | None = None) -> Decision:
+    """``guard``: the mission's loop guard (mission.loopguard), told the board's remaining units at
+    every decision on a fit state; once it has handed the mission over, the planner chooses (the
+    shield still filters) and the network is not run."""
     if not state.ok:
         return Decision(None, None, HOLD_ACTION, None, "hold")
-    obs = encode_state(s, state)
-    q = np.asarray(rt.q(obs), dtype=np.float64).reshape(-1)
-    if q.shape != (10,):
-        return Decision(q, None, HOLD_ACTION, None, "non-finite")
-    values = q.tolist()
-    if not all(map(isfinite, values)):  # np.all(np.isfinite(q))
-        return Decision(q, None, HOLD_ACTION, None, "non-finite")
-    chosen = values.index(max(values))  # q.argmax(): the first of the largest (all finite here)
+    if guard is not None:
+        left = sum(state.plain[1]) if state.plain is not None else int(state.remaining.sum())
+        handed = bool(guard.update(np.array([left]))[0])
+    else:
+        handed = False
+    if handed:
+        q, chosen = None, planner_choice(s, drone, state)
+    else:
+        obs = encode_state(s, state)
+        q = np.asarray(rt.q(obs), dtype=np.float64).reshape(-1)
+        if q.shape != (10,):
+            return Decision(q, None, HOLD_ACTION, None, "non-finite")
+        values = q.tolist()
+        if not all(map(isfinite, values)):  # np.all(np.isfinite(q))
+            return Decision(q, None, HOLD_ACTION, None, "non-finite")
+        chosen = values.index(max(values))  # q.argmax(): the first of the largest (all finite here)
     if state.plain is not None:  # the own cell and battery as Python numbers (the arrays' values)
         cell, battery = state.plain[2][drone], state.plain[4][drone]
     else:
@@ -81,4 +100,4 @@ def decide(rt, shield: Shield, s: Scenario, drone: int, state: WorldState) -> De
         # the grid parks a hovering drone at the base for free; a real one hovers at altitude and
         # drains p_hover per step, so once another step would eat into its reserve it lands
         return Decision(q, chosen, PARK_ACTION, verdict, "park")
-    return Decision(q, chosen, int(executed), verdict, "policy")
+    return Decision(q, chosen, int(executed), verdict, "planner" if handed else "policy")

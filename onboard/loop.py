@@ -34,6 +34,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mission import Action
+from mission.loopguard import StallCounter
 from wire.fleetnet import ACTION_NAME, HOLD_ACTION, PARK_ACTION, RESERVE_NAME
 from wire.ids import CommandState, CopterMode
 
@@ -106,6 +107,10 @@ class Agent:
         self._refuse_wall = 0.0
         self._announced = False
         self._return_energy = self.s.return_energy_table.tolist()  # _tell reads one entry per decision
+        # the loop guard the bundle was judged with: a mission that stops making progress is flown
+        # by the planner from then on (mission.loopguard); a bundle without one flies the network alone
+        limit = getattr(runtime, "stall_limit", None)  # a wrapped runtime (a test's) may have none
+        self.guard = None if limit is None else StallCounter(limit)
 
     # ------------------------------------------------------------------ main loop
     @property
@@ -346,8 +351,12 @@ class Agent:
                 self._failsafe(f"telemetry unfit for {self.stale_run} steps", now)
             return
         self.stale_run = 0
-        d = decide(self.rt, self.shield, self.s, k, state)  # onboard/decision.py, shared with ground/replay.py
+        d = decide(self.rt, self.shield, self.s, k, state, self.guard)  # onboard/decision.py, shared with ground/replay.py
         q, chosen, executed, verdict = d.q, d.chosen, d.executed, d.verdict
+        if d.why == "planner" and "loop_guard_step" not in self.counts:
+            self.counts["loop_guard_step"] = n
+            self.say(S.MAV_SEVERITY_WARNING, f"loop guard: no task unit done in {self.guard.limit} steps, "
+                                             f"the planner flies the rest")
         if d.why == "non-finite":
             self._record(n, now, state, q.tolist(), None, int(Action.HOVER), "non-finite Q-values")
             self._tell(state, HOLD_ACTION, now)
@@ -374,7 +383,8 @@ class Agent:
             self.say(S.MAV_SEVERITY_WARNING, f"shield veto: {Action(chosen).name} -> {Action(executed).name}")
         elif verdict is Verdict.CLIPPED:
             self.counts["clipped"] += 1
-        self._record(n, now, state, q, chosen, executed, verdict, t0)
+        self._record(n, now, state, q, chosen, executed,
+                     f"loop guard, the planner: {verdict.value}" if d.why == "planner" else verdict, t0)
 
     def _record(self, n: int, now: float, state: WorldState, q, chosen, executed: int, reason: str | Verdict,
                 t0: float | None = None) -> None:

@@ -51,6 +51,8 @@ class PolicyRuntime:
     def __init__(self, manifest: dict[str, Any], scenario: Scenario, drones: tuple[int, ...],
                  arrays: list[dict[str, np.ndarray]]):
         self.manifest, self.scenario, self.drones = manifest, scenario, drones
+        # the loop guard the policy was judged with (mission.loopguard); None: a bundle without one
+        self.stall_limit: int | None = (manifest.get("loop_guard") or {}).get("stall_limit")
         self.obs_size = obs_size(scenario)
         self._one_shape = (self.obs_size,)
         self.n_layers = len(arrays[0]) // 2

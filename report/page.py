@@ -117,8 +117,13 @@ def scenario_section(scenarios: list[dict]) -> str:
 def eval_rows(ev: dict) -> list[list]:
     """The greedy policy, then every baseline the file holds (random, planner, and an optimum
     or bound where another step wrote one), so a new column shows without a code change."""
-    rows = [["learned (greedy)", pct(ev.get("success_rate")), num(ev.get("mean_steps")),
+    guard = "" if ev.get("handovers") is None else f", {ev['handovers']} handed to the planner by the loop guard"
+    rows = [[f"learned (greedy{guard})", pct(ev.get("success_rate")), num(ev.get("mean_steps")),
              num(ev.get("median_steps"), ".0f"), num(ev.get("mean_energy_used"), ".1f")]]
+    alone = ev.get("networks_alone")
+    if isinstance(alone, dict):  # runs before the loop guard have none
+        rows.append(["learned, the networks alone", pct(alone.get("success_rate")), num(alone.get("mean_steps")),
+                     num(alone.get("median_steps"), ".0f"), num(alone.get("mean_energy_used"), ".1f")])
     order = {"random": 0, "planner": 1, "optimal": 2, "optimum": 2, "bound": 3}
     for name, b in sorted((ev.get("baselines") or {}).items(), key=lambda kv: (order.get(kv[0], 9), kv[0])):
         if isinstance(b, dict):

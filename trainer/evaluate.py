@@ -13,6 +13,7 @@ import torch
 from mission import MissionEnv, Scenario, sample_missions
 from mission import optimum
 from mission.baselines import Policy, random_policy, planner_policy, run_missions, summarize
+from mission.loopguard import GuardedPolicy
 from mission.rollout import rollout_policy
 from mission.errors import InputError
 
@@ -67,20 +68,27 @@ def baseline_reports(s: Scenario, n: int) -> dict[str, dict]:
     return out
 
 
-def evaluate_greedy(s: Scenario, qnet: StackedQNet, n: int, split: str = "test") -> dict:
-    """success_rate, mean_steps (failed = step cap), median_steps, mean_energy_used, missions."""
+def evaluate_greedy(s: Scenario, qnet: StackedQNet, n: int, split: str = "test", guard: bool = True) -> dict:
+    """success_rate, mean_steps (failed = step cap), median_steps, mean_energy_used, missions, and
+    ``handovers``: the missions the loop guard handed to the planner (mission.loopguard; the
+    companion applies the same rule, so this is what a fleet flies). ``guard=False``: the networks
+    alone, every mission to its end."""
     was_training = qnet.training
     qnet.eval()
+    policy = GuardedPolicy(greedy_policy(qnet), s) if guard else greedy_policy(qnet)
     try:
-        result = run_missions(s, eval_missions(s, n, split), greedy_policy(qnet), per_mission=True)
+        result = run_missions(s, eval_missions(s, n, split), policy, per_mission=True)
     finally:
         qnet.train(was_training)
-    return report_dict(summarize(s, "greedy", result))
+    return {**report_dict(summarize(s, "greedy", result)), "handovers": policy.handovers if guard else None}
 
 
 def evaluate(s: Scenario, qnet: StackedQNet, n: int = 200, baselines: dict | None = None) -> dict:
-    """The eval.json document: the greedy result at top level, baselines beside it."""
+    """The eval.json document: the greedy result as a fleet flies it (with the loop guard) at top
+    level, the networks alone on the same missions beside it, then the baselines."""
     doc = evaluate_greedy(s, qnet, n)
+    alone = evaluate_greedy(s, qnet, n, guard=False)
+    doc["networks_alone"] = {k: v for k, v in alone.items() if k != "handovers"}
     doc["baselines"] = baselines if baselines is not None else baseline_reports(s, n)
     doc["eval_seed"] = list(EVAL_SEED)
     doc["scenario"] = s.name

@@ -186,7 +186,8 @@ class _Session:
                         self.hyper.to_dict(), self.provenance(wall, test_eval), st)
 
     def validate(self) -> dict:
-        ev = {**evaluate_greedy(self.scenario, self.trainer.policy, self.hyper.eval_missions, split="valid"),
+        # the networks alone (no loop guard): a snapshot that loops is judged by its loops
+        ev = {**evaluate_greedy(self.scenario, self.trainer.policy, self.hyper.eval_missions, split="valid", guard=False),
               "wall_time_s": round(self.wall(), 3), "env_steps": self.trainer.transitions}
         self.best.offer(self.trainer, ev)
         self.validations.append(ev)

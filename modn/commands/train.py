@@ -142,7 +142,10 @@ def format_eval(ev: dict) -> str:
     from mission.tables import markdown_table
 
     b = ev["baselines"]
-    named = [("learned (greedy)", ev), ("random", b["random"]), ("planner", b["planner"])]
+    named = [("learned (greedy)" if ev.get("handovers") is None else "learned (greedy, loop guard: as flown)", ev)]
+    if "networks_alone" in ev:  # runs before the loop guard have none
+        named.append(("learned, the networks alone", ev["networks_alone"]))
+    named += [("random", b["random"]), ("planner", b["planner"])]
     if "rollout" in b:  # runs before this yardstick was added have none
         named.append(("rollout over the planner", b["rollout"]))
     named += [(label, b[key]) for key, label in (("optimal", "optimum (proven)"), ("bound", "lower bound (no policy beats it)"))
@@ -157,4 +160,6 @@ def format_eval(ev: dict) -> str:
         rows.append(f"learned mean steps: {ev['mean_steps'] / b['planner']['mean_steps']:.3f}x the planner, "
                     f"{ev['mean_steps'] / top['mean_steps']:.3f}x {what}; the planner is "
                     f"{b['planner']['mean_steps'] / top['mean_steps']:.3f}x {what}")
+    if ev.get("handovers") is not None:  # runs before the loop guard have none
+        rows.append(f"loop guard: {ev['handovers']} of {ev['missions']} missions stalled and were finished by the planner")
     return "\n".join(rows)

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as M
 
-from mission import presets, sample_missions
+from mission import Action, presets, sample_missions
+from mission.loopguard import stall_limit
 from onboard.loop import AgentConfig
 from onboard.runtime import load_bundle
 from support.simflight import SimFlight
@@ -179,3 +180,54 @@ def test_the_same_flight_twice_decides_the_same(tmp_path, tiny_bundle):
                      [d["energy_used_j"] for d in truth["drones"]], truth["sim_time_s"]))
     assert runs[0] == runs[1]
     assert [len(d) for d in runs[0][0]] == [10, 10], runs[0][1]
+
+
+class HoverRuntime(NaNRuntime):
+    """A network that hovers for ever -- the loop a greedy fleet can fall into -- with the loop guard
+    of its bundle (``stall_limit``; None: a bundle exported without one)."""
+
+    def __init__(self, rt, stall_limit):
+        super().__init__(rt, after=0)
+        self.stall_limit = stall_limit
+
+    def q(self, obs):
+        return np.eye(10)[int(Action.HOVER)]
+
+
+def test_the_loop_guard_hands_a_stalled_mission_to_the_planner_in_flight(tmp_path, tiny_bundle):
+    """Two companions whose networks only hover: with the guard their bundle records, each hands
+    its own drone to the planner after stall_limit idle decisions, and the planner finishes every
+    task; without it the same flight hovers to the step cap with every task left."""
+    limit = stall_limit(load_bundle(tiny_bundle).scenario)
+    guarded = [HoverRuntime(load_bundle(tiny_bundle, drone=k), limit) for k in range(2)]
+    (tmp_path / "guarded").mkdir(), (tmp_path / "alone").mkdir()
+    summaries, truth, records = fly(tmp_path / "guarded", guarded, cfg=AgentConfig(max_steps=40))
+    assert truth["tasks_done"] == 2 and truth["all_home"] and not truth["violation_counts"], truth
+    for sm, recs in zip(summaries, records):
+        assert sm["ok"] and sm["counts"]["loop_guard_step"] == limit + 1, sm["counts"]
+        steps = [r for r in recs if "step" in r]
+        assert all(r["executed"] == int(Action.HOVER) for r in steps[:limit + 1])
+        assert all(r["reason"].startswith("loop guard") and r["q"] is None for r in steps[limit + 1:])
+        assert any(r.get("phase") == "return" and r["reason"] == "all tasks done" for r in recs)
+
+    alone = [HoverRuntime(load_bundle(tiny_bundle, drone=k), None) for k in range(2)]
+    summaries, truth, _ = fly(tmp_path / "alone", alone, cfg=AgentConfig(max_steps=40))
+    assert truth["tasks_done"] == 0 and all("loop_guard_step" not in sm["counts"] for sm in summaries)
+
+
+def test_a_bundle_records_its_loop_guard_and_a_bad_one_is_refused(tmp_path, tiny_bundle):
+    import json
+    import shutil
+
+    from onboard.bundle import BundleError
+
+    rt = load_bundle(tiny_bundle)
+    assert rt.stall_limit == stall_limit(rt.scenario) == 5
+    for bad in ({"stall_limit": 0}, {"stall_limit": "5"}, {"stall_limit": True}, [], {"stall_limit": 10 ** 9}):
+        copy = tmp_path / f"b{len(list(tmp_path.iterdir()))}"
+        shutil.copytree(tiny_bundle, copy)
+        m = json.loads((copy / "manifest.json").read_text())
+        m["loop_guard"] = bad
+        (copy / "manifest.json").write_text(json.dumps(m))
+        with pytest.raises(BundleError, match="loop_guard"):
+            load_bundle(copy)

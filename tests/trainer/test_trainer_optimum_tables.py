@@ -38,3 +38,12 @@ def test_results_markdown_has_an_optimum_column():
         row]}  # a row written before the optimum existed
     md = results_markdown(doc)
     assert "optimum steps" in md and "| 7.02 |" in md and "| >= 8.15 |" in md and "| - |" in md
+
+
+def test_format_eval_shows_the_loop_guard_and_the_networks_alone():
+    ev = {**_rep(8.0), "handovers": 3, "networks_alone": {**_rep(11.4), "success_rate": 0.99},
+          "scenario": "paper-random", "baselines": {"random": _rep(300.0), "planner": _rep(7.7)}}
+    text = format_eval(ev)
+    assert "loop guard: as flown" in text and "loop guard: 3 of 20 missions" in text
+    alone = next(line for line in text.splitlines() if "networks alone" in line)
+    assert "99.0 %" in alone and "11.40" in alone

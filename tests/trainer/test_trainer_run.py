@@ -52,8 +52,12 @@ def test_run_directory_layout_and_contract(tmp_path):
     assert prov["schema_version"] == CHECKPOINT_SCHEMA and prov["eval"]["success_rate"] == ev["success_rate"]
     # the greedy policy of the checkpoint is the one evaluated: same missions, same numbers
     from mission.baselines import run_missions
-    res = run_missions(TINY, eval_missions(TINY, 8), greedy_policy(ckpt.qnet))
-    assert float(res["success"].mean()) == ev["success_rate"]
+    from mission.loopguard import GuardedPolicy
+    guarded = GuardedPolicy(greedy_policy(ckpt.qnet), TINY)
+    res = run_missions(TINY, eval_missions(TINY, 8), guarded)
+    assert float(res["success"].mean()) == ev["success_rate"] and guarded.handovers == ev["handovers"]
+    alone = run_missions(TINY, eval_missions(TINY, 8), greedy_policy(ckpt.qnet))
+    assert float(alone["success"].mean()) == ev["networks_alone"]["success_rate"]
 
 
 @pytest.mark.parametrize("augment", ["off", "both"])
