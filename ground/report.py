@@ -81,6 +81,7 @@ def mission_report(s: Scenario, truth: dict, summaries: list, sim: dict, start_a
             "steps_decided": sm.get("steps_decided"), "done_step": sm.get("done_step"),
             "battery_units": sm.get("battery_units"), "vetoes": c.get("vetoes", 0), "holds": c.get("holds", 0),
             "failsafes": c.get("failsafes", 0), "exceptions": c.get("exceptions", 0),
+            "loop_guard_step": c.get("loop_guard_step"),  # the step the planner took over (mission.loopguard)
             "bad_frames": sum(sm.get("link", {}).get(x, 0) for x in DROP_REASONS)  # every reason the link drops a frame for,
         })
     completed = bool(truth["all_tasks_done"])
@@ -136,12 +137,16 @@ def format_report(r: dict) -> str:
             ["tasks done", f"{r['tasks_done']}/{r['n_tasks']}", f"{sim['tasks_done']}/{r['n_tasks']}"],
             ["energy left (units)", ", ".join(f"{e:.0f}" for e in r["energy_left"]),
              ", ".join(f"{e:.0f}" for e in sim["energy_left"])],
-            ["reserve violations", r["reserve_violations"], sim["reserve_violations"]]]),
+            ["reserve violations", r["reserve_violations"], sim["reserve_violations"]],
+            ["loop guard: planner from step", "per drone below",
+             "-" if sim.get("loop_guard_step") is None else sim["loop_guard_step"]]]),
         "",
         markdown_table(["drone", "onboard phase", "reason", "steps", "vetoes", "holds", "failsafes", "bad frames",
-                        "battery (onboard view)"],
+                        "battery (onboard view)", "planner from step"],
                        [[o["drone"], o["phase"], o["reason"], o["steps_decided"], o["vetoes"], o["holds"], o["failsafes"],
-                         o["bad_frames"], o["battery_units"]] for o in r["onboard"]], align="rllrrrrrr"),
+                         o["bad_frames"], o["battery_units"],
+                         "-" if o.get("loop_guard_step") is None else o["loop_guard_step"]] for o in r["onboard"]],
+                       align="rllrrrrrrr"),
         "",
     ]
     lines.append(f"steps within ±{r['step_tolerance']} of the simulation: {r['steps_match']}; "

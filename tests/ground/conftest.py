@@ -32,3 +32,18 @@ def trained_bundle(tmp_path_factory):
 def low_battery_bundle(untrained_bundle):
     """Random weights on tiny with a small battery: the shield has work to do."""
     return untrained_bundle("tiny", seed=1, battery=100.0).path  # a seed that flies away from home
+
+
+@pytest.fixture(scope="session")
+def low_battery_unguarded(low_battery_bundle, tmp_path_factory):
+    """The same random weights with no loop guard in the manifest (a bundle exported before it):
+    the networks fly alone, so the shield -- not the planner -- is what brings them home."""
+    import json
+    import shutil
+
+    copy = tmp_path_factory.mktemp("unguarded") / "bundle"
+    shutil.copytree(low_battery_bundle, copy)
+    manifest = json.loads((copy / "manifest.json").read_text())
+    del manifest["loop_guard"]
+    (copy / "manifest.json").write_text(json.dumps(manifest, indent=2))
+    return copy

@@ -21,9 +21,9 @@ import pytest
 from ground.fly import fly_mission
 
 
-def test_random_weights_the_shield_brings_everyone_home(tmp_path, low_battery_bundle):
+def test_random_weights_the_shield_brings_everyone_home(tmp_path, low_battery_unguarded):
     # the default margin holds a landing's energy, so the shield binds before the autopilot's battery failsafe
-    r = fly_mission(low_battery_bundle, max_steps=30, log_dir=tmp_path, simulated=True)
+    r = fly_mission(low_battery_unguarded, max_steps=30, log_dir=tmp_path, simulated=True)
     assert r["drones_home"] == r["n_drones"] == 2
     assert r["reserve_violations"] == 0 and not r["fleet"]["violations"]
     assert all(e > 0 for e in r["energy_left"])
@@ -32,6 +32,16 @@ def test_random_weights_the_shield_brings_everyone_home(tmp_path, low_battery_bu
     lines = [json.loads(x) for x in open(tmp_path / "drone0.jsonl")]
     lines += [json.loads(x) for x in open(tmp_path / "drone1.jsonl")]
     assert any(x.get("reason") == "shield: return reserve" for x in lines)
+
+
+def test_random_weights_with_the_loop_guard_the_planner_finishes_and_the_shield_still_holds(tmp_path, low_battery_bundle):
+    """The bundle's loop guard hands the stalled random networks to the planner in flight, as the
+    simulation of the same mission does; the shield filters the planner too: home, no violation."""
+    r = fly_mission(low_battery_bundle, max_steps=30, log_dir=tmp_path, simulated=True)
+    assert r["drones_home"] == r["n_drones"] == 2 and r["reserve_violations"] == 0 and not r["fleet"]["violations"]
+    handed = [o["loop_guard_step"] for o in r["onboard"]]
+    assert all(step is not None for step in handed) and r["simulation"]["loop_guard_step"] is not None
+    assert r["tasks_done"] == r["simulation"]["tasks_done"], r
 
 
 def test_a_simulated_flight_is_the_same_every_time(tmp_path, low_battery_bundle):
