@@ -43,6 +43,7 @@ class StallCounter:
         self.last: np.ndarray | None = None   # the remaining units seen at the previous decision
         self.idle = np.zeros(0, np.int64)
         self.handed = np.zeros(0, bool)
+        self._one: list | None = None         # [last remaining, idle, handed] for update_one
 
     def update(self, remaining_total: np.ndarray) -> np.ndarray:
         """Called once a decision with each mission's remaining task units; returns which missions
@@ -55,6 +56,19 @@ class StallCounter:
             self.last = total.copy()
         self.handed |= (self.idle > self.limit) & (total > 0)  # a finished board is not a stall
         return self.handed
+
+    def update_one(self, remaining_total: int) -> bool:
+        """:meth:`update` for a counter of one mission, in Python ints: the companion's path, well
+        under a microsecond a decision instead of a dozen numpy calls (the same rule, tested
+        alike). A counter is used one way or the other, not both."""
+        one = self._one
+        if one is None:
+            self._one = [remaining_total, 0, False]
+            return False
+        one[1] = 0 if remaining_total < one[0] else one[1] + 1   # decisions since a unit was done
+        one[0] = remaining_total
+        one[2] = one[2] or (one[1] > self.limit and remaining_total > 0)
+        return one[2]
 
     def keep(self, rows: np.ndarray) -> None:
         """Keep only the missions ``rows`` (in that order), as mission.rollout drops ended ones."""

@@ -75,7 +75,7 @@ def decide(rt, shield: Shield, s: Scenario, drone: int, state: WorldState,
         return Decision(None, None, HOLD_ACTION, None, "hold")
     if guard is not None:
         left = sum(state.plain[1]) if state.plain is not None else int(state.remaining.sum())
-        handed = bool(guard.update(np.array([left]))[0])
+        handed = guard.update_one(left)
     else:
         handed = False
     if handed:

@@ -62,3 +62,15 @@ def test_the_counter_resets_on_progress_and_ignores_a_finished_board():
     assert seen == [[False, False]] * 5 + [[True, False]] * 2
     with pytest.raises(ValueError, match="stall limit"):
         StallCounter(0)
+
+
+def test_the_one_mission_counter_of_a_companion_follows_the_same_rule():
+    """update_one (onboard, Python ints) hands over on exactly the decisions update (arrays) does."""
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        limit = int(rng.integers(1, 6))
+        steps = rng.choice([0, 0, 0, 1], size=int(rng.integers(1, 40)))   # mostly no unit done
+        totals = np.maximum(int(rng.integers(0, 12)) - np.cumsum(steps), 0)
+        batched, one = StallCounter(limit), StallCounter(limit)
+        for total in totals:
+            assert one.update_one(int(total)) == bool(batched.update(np.array([total]))[0]), (limit, totals)
