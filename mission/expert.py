@@ -45,7 +45,8 @@ def check_expert(s: Scenario) -> None:
         raise InputError(
             f"the optimum expert re-solves every mid-mission state exactly and handles only small scenarios "
             f"((2^tasks)^(drones+1) <= {MAX_EXPERT_SEARCH:,}; {s.name} has {s.n_drones} drones and {s.n_tasks} tasks): "
-            f"use --expert planner (imitate the planner) or --profile fast (DQN, reinforcement learning alone)")
+            f"use --expert rollout (imitate multiagent rollout over the planner), --expert planner (imitate the "
+            f"planner) or --profile fast (DQN, reinforcement learning alone)")
     from . import optimum
     from .missions import sample_missions
 

@@ -23,7 +23,7 @@ from mission.errors import InputError
 
 AUGMENT = ("off", "tasks", "mirror", "both", "auto")
 METHODS = ("dqn", "dagger")
-EXPERTS = ("optimum", "planner")
+EXPERTS = ("optimum", "rollout", "planner")
 TIES = ("expert", "learner")
 PRECISIONS = ("fp32", "bf16")
 
@@ -40,7 +40,8 @@ class Hyper:
     method: str = _h("dqn", "dqn (the paper's reinforcement learning) or dagger (imitate --expert on the states the "
                             "networks reach themselves; docs/trainer.md)")
     expert: str = _h("optimum", "dagger's teacher: optimum (the exact optimum re-solved from every state; small "
-                                "scenarios) or planner (any scenario, at best the planner's steps)")
+                                "scenarios), rollout (multiagent rollout over the planner: any scenario, never worse "
+                                "than the planner, slower labels) or planner (any scenario, at best the planner's steps)")
     expert_decay: float = _h(20_000.0, "dagger: collected transitions over which the share of drone steps the expert "
                                        "flies falls linearly from 1 to 0 (the networks fly the rest)")
     ties: str = _h("expert", "dagger: which optimal joint action labels a state where several tie: expert (the expert's "

@@ -35,6 +35,7 @@ import torch
 
 from mission import N_ACTIONS, MissionEnv, Scenario
 from mission.baselines import planner_policy
+from mission.rollout import rollout_policy
 from mission.errors import InputError
 
 from .dqn import decay_lr, env_state, learn_due, load_env_state
@@ -56,6 +57,22 @@ class PlannerExpert:
         return np.full(env.num_envs, -1, np.int64), planner_policy(env)
 
 
+class RolloutExpert:
+    """Multiagent rollout over the planner (mission.rollout) as the expert: any scenario, never worse
+    than the planner on a deterministic world, ten finished missions per drone and state to pay."""
+
+    name = "rollout"
+
+    def __init__(self, s: Scenario):
+        self.solves = 0
+        self._act = rollout_policy(planner_policy)
+
+    def label(self, env: MissionEnv) -> tuple[np.ndarray, np.ndarray]:
+        """No optimum left is known (-1), as for the planner."""
+        self.solves += env.num_envs
+        return np.full(env.num_envs, -1, np.int64), self._act(env)
+
+
 def make_expert(s: Scenario, name: str):
     """The named expert for ``s``; InputError (naming the alternative) where it cannot teach ``s``."""
     if name == "optimum":
@@ -64,7 +81,9 @@ def make_expert(s: Scenario, name: str):
         return OptimumExpert(s)
     if name == "planner":
         return PlannerExpert(s)
-    raise InputError(f"unknown expert {name!r}; choose optimum or planner")
+    if name == "rollout":
+        return RolloutExpert(s)
+    raise InputError(f"unknown expert {name!r}; choose optimum, rollout or planner")
 
 
 class Demonstrations:

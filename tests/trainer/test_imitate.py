@@ -119,3 +119,20 @@ def test_modn_train_names_the_alternative_and_exits_2(tmp_path, capsys):
         main(["train", "--scenario", "density-6", "--steps", "10", "--out", str(tmp_path / "r"), "--no-progress"])
     err = capsys.readouterr().err
     assert stop.value.code == 2 and "--expert planner" in err and "--profile fast" in err and not (tmp_path / "r").exists()
+
+
+def test_the_rollout_expert_teaches_a_fleet_too_large_for_the_optimum():
+    """6 drones, 6 random tasks on 6x6 (a user's scenario the optimum refuses): rollout labels it,
+    its labels are multiagent rollout over the planner, and every label is a valid action."""
+    from mission.baselines import planner_policy
+    from mission.expert import check_expert
+    from mission.rollout import rollout_policy
+
+    s = dataclasses.replace(presets.get("paper-random"), name="user-6", grid_size=6, n_drones=6, n_tasks=6)
+    with pytest.raises(InputError, match="--expert rollout"):
+        check_expert(s)
+    tr = ImitationTrainer(s, dataclasses.replace(HYPER, expert="rollout"))
+    expected = rollout_policy(planner_policy)(tr.env)
+    tr.step()
+    np.testing.assert_array_equal(tr.data.labels[:4], expected)
+    assert tr.expert.solves == 4
