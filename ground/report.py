@@ -106,6 +106,12 @@ def mission_report(s: Scenario, truth: dict, summaries: list, sim: dict, start_a
     }
 
 
+def _first_handover(onboard: list) -> str:
+    """The first step a companion's loop guard handed its drone to the planner ("-": none did)."""
+    steps = [o["loop_guard_step"] for o in onboard if o.get("loop_guard_step") is not None]
+    return str(min(steps)) if steps else "-"
+
+
 def write_json_atomic(path: str | os.PathLike, doc: dict) -> None:
     """Write to a temporary file beside ``path`` and rename it: never a half-written report."""
     path = Path(path)
@@ -138,7 +144,7 @@ def format_report(r: dict) -> str:
             ["energy left (units)", ", ".join(f"{e:.0f}" for e in r["energy_left"]),
              ", ".join(f"{e:.0f}" for e in sim["energy_left"])],
             ["reserve violations", r["reserve_violations"], sim["reserve_violations"]],
-            ["loop guard: planner from step", "per drone below",
+            ["loop guard: planner from step", _first_handover(r["onboard"]),
              "-" if sim.get("loop_guard_step") is None else sim["loop_guard_step"]]]),
         "",
         markdown_table(["drone", "onboard phase", "reason", "steps", "vetoes", "holds", "failsafes", "bad frames",
