@@ -104,7 +104,10 @@ def quality(s: Scenario, teacher, rec, dev: dict[int, list], missions: int) -> d
     from .quality_gate import gate
 
     m = eval_missions(s, missions)
-    q = {"teacher": evaluate_greedy(s, teacher, missions), "recorded": evaluate_greedy(s, rec, missions),
+    # all three as the flight controller flies them: the networks alone (its C and Lua decisions have
+    # no loop guard, docs/embedded.md), so the device's arithmetic is compared like for like
+    q = {"teacher": evaluate_greedy(s, teacher, missions, guard=False),
+         "recorded": evaluate_greedy(s, rec, missions, guard=False),
          "device_int8": report_dict(summarize(s, "int8 device", run_missions(s, m, device_policy(dev)))),
          "planner": report_dict(summarize(s, "planner", run_missions(s, m, planner_policy))),
          "missions": missions, "split": "test (trainer.evaluate.EVAL_SEED)"}

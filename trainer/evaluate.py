@@ -83,6 +83,12 @@ def evaluate_greedy(s: Scenario, qnet: StackedQNet, n: int, split: str = "test",
     return {**report_dict(summarize(s, "greedy", result)), "handovers": policy.handovers if guard else None}
 
 
+def networks_alone(ev: dict) -> dict:
+    """The networks' own greedy result in an eval.json document (without the loop guard's
+    handovers); a document from before the guard is that already."""
+    return ev.get("networks_alone") or ev
+
+
 def evaluate(s: Scenario, qnet: StackedQNet, n: int = 200, baselines: dict | None = None) -> dict:
     """The eval.json document: the greedy result as a fleet flies it (with the loop guard) at top
     level, the networks alone on the same missions beside it, then the baselines."""

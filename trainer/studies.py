@@ -24,6 +24,7 @@ from mission.tables import markdown_table
 
 from .hyper import PROFILES
 from .durable import atomic_write_text
+from .evaluate import networks_alone
 from .run import Budget, write_json
 from .run_reuse import training_scenario
 from .study_task import RunSpec
@@ -179,7 +180,7 @@ def run_study(study: Study, out: str | os.PathLike, seeds: int, budget_s: float 
             raise InputError(f"{out}: no finished run of this study to gather")
     runner = runner or SerialRunner(progress)
     for n, (spec, result) in enumerate(runner.run(todo), 1):
-        ev = result["eval"]
+        ev = {**result["eval"], **networks_alone(result["eval"])}
         retried = f", attempt {result['attempts']}" if result["attempts"] > 1 else ""
         log(f"[{study.name}] {n}/{len(todo)} {spec.label} ({spec.scenario.reward_mode}): greedy "
             f"{100 * ev['success_rate']:.0f} % / {ev['mean_steps']:.1f} steps, {ev['env_steps']} env steps, "
@@ -270,15 +271,16 @@ def _run_budget(run_dir: Path) -> dict | None:
 def _row(v: Variant, evals: list[dict], windows: list[float], solved_at: list[int | None],
          budgets: list[dict | None] | None = None) -> dict:
     b = evals[0]["baselines"]
+    own = [networks_alone(e) for e in evals]  # a study measures the learner, not the planner's rescue
     return {"variant": v.name, "scenario": v.scenario.name, "reward_mode": v.scenario.reward_mode,
             "hyper_changes": v.hyper_changes, "claim": v.claim, "profile": _profile(v),
-            "success": _mean_std([e["success_rate"] for e in evals]),
-            "steps": _mean_std([e["mean_steps"] for e in evals]),
+            "success": _mean_std([e["success_rate"] for e in own]),
+            "steps": _mean_std([e["mean_steps"] for e in own]),
             "seeds": len(evals),
             "budgets": budgets or [None] * len(evals),  # per seed, as trained (a run kept from an earlier budget shows)
             "train_window_success": _mean_std(windows),
             "solved_at": solved_at,  # per seed: transitions to the first >= 95 % greedy validation, or None
-            "energy_used": _mean_std([e["mean_energy_used"] for e in evals]),
+            "energy_used": _mean_std([e["mean_energy_used"] for e in own]),
             "train_wall_s": _mean_std([e["wall_time_s"] for e in evals]),
             "random": {k: b["random"][k] for k in ("success_rate", "mean_steps")},
             "planner": {k: b["planner"][k] for k in ("success_rate", "mean_steps")},

@@ -76,7 +76,10 @@ def run(args) -> int:
     cfg = DistillSettings(hidden=hidden, rounds=args.rounds, steps_per_round=args.steps, loss=args.loss,
                           seed=args.seed)
     student, record = distill(s, teacher, cfg, log=lambda m: print(m, file=sys.stderr))
-    quality = {"teacher": evaluate_greedy(s, teacher, args.missions), "student": evaluate_greedy(s, student, args.missions),
+    # the networks alone: a student is for the flight controller, whose C and Lua decisions have no
+    # loop guard (docs/embedded.md), so the planner's rescue must not hide a student's loops
+    quality = {"teacher": evaluate_greedy(s, teacher, args.missions, guard=False),
+               "student": evaluate_greedy(s, student, args.missions, guard=False),
                "planner": baseline_reports(s, args.missions)["planner"], "missions": args.missions,
                "split": "test (trainer.evaluate.EVAL_SEED)"}
     quality["gate"] = gate(quality["teacher"], quality["student"])

@@ -47,3 +47,16 @@ def test_format_eval_shows_the_loop_guard_and_the_networks_alone():
     assert "loop guard: as flown" in text and "loop guard: 3 of 20 missions" in text
     alone = next(line for line in text.splitlines() if "networks alone" in line)
     assert "99.0 %" in alone and "11.40" in alone
+
+
+def test_a_study_row_measures_the_networks_alone_not_the_loop_guards_rescue():
+    """Claim 3 asks whether a reward makes the learner collapse: a study row reads the networks'
+    own result, even where the loop guard's planner finished every mission as flown."""
+    from trainer.studies import Variant, _row
+
+    base = {"baselines": {"random": _rep(300.0), "planner": _rep(7.7), "bound": _rep(6.2)}, "wall_time_s": 60.0}
+    collapsed = {**_rep(9.5), **base, "handovers": 20, "networks_alone": {**_rep(600.0), "success_rate": 0.0}}
+    before_the_guard = {**_rep(8.0), **base}
+    v = Variant("v", presets.get("paper-random"))
+    row = _row(v, [collapsed, before_the_guard], [0.5, 0.5], [None, None])
+    assert row["success"]["mean"] == 0.5 and row["steps"]["mean"] == 304.0
