@@ -20,7 +20,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mission import Action
-from mission.loopguard import StallCounter
+from mission.loopguard import MissionStallCounter
 from mission.errors import InputError
 from mission.missions import read_mission_file
 from onboard.decision import decide
@@ -108,7 +108,7 @@ def replay(tlog, bundle, mission=None, margin: float | None = None) -> dict:
     world = WorldModel(s, k, cfg.stale_periods * cfg.position_period_s, cfg.stale_periods * cfg.battery_period_s,
                        peers_may_age=own_only)
     shield = Shield(s, cfg.margin)
-    guard = None if rt.stall_limit is None else StallCounter(rt.stall_limit)  # as the Agent keeps it
+    guard = None if rt.stall_limit is None else MissionStallCounter(rt.stall_limit)  # as the Agent keeps it
     # the tlog counts from a Unix instant; the decisions carry simulated ms: the offset between them
     offset = None
     for usec, m in msgs:

@@ -14,7 +14,8 @@ moves), and the next unit of a task is done one step after arriving. A mission t
 ``2 (N - 1) + 1`` decisions without a unit done has wasted at least a full crossing of the grid.
 
 The rule is the same arrays in three places: the vectorised rollouts (:class:`GuardedPolicy`,
-every greedy evaluation), a single mission (the onboard loop keeps a :class:`StallCounter` of one),
+every greedy evaluation), a single mission (the onboard loop and its replay keep a
+:class:`MissionStallCounter`),
 and the bundle's manifest, which records the limit so the companion applies the rule it was judged
 by.
 """
@@ -32,18 +33,21 @@ def stall_limit(s: Scenario) -> int:
     return 2 * (s.grid_size - 1) + 1
 
 
+def _checked(limit: int) -> int:
+    if limit < 1:
+        raise ValueError(f"a stall limit must be >= 1, got {limit}")
+    return limit
+
+
 class StallCounter:
     """Per mission: decisions since the board's remaining units last fell, and whether the mission
     has been handed over."""
 
     def __init__(self, limit: int):
-        if limit < 1:
-            raise ValueError(f"a stall limit must be >= 1, got {limit}")
-        self.limit = limit
+        self.limit = _checked(limit)
         self.last: np.ndarray | None = None   # the remaining units seen at the previous decision
         self.idle = np.zeros(0, np.int64)
         self.handed = np.zeros(0, bool)
-        self._one: list | None = None         # [last remaining, idle, handed] for update_one
 
     def update(self, remaining_total: np.ndarray) -> np.ndarray:
         """Called once a decision with each mission's remaining task units; returns which missions
@@ -57,23 +61,28 @@ class StallCounter:
         self.handed |= (self.idle > self.limit) & (total > 0)  # a finished board is not a stall
         return self.handed
 
-    def update_one(self, remaining_total: int) -> bool:
-        """:meth:`update` for a counter of one mission, in Python ints: the companion's path, well
-        under a microsecond a decision instead of a dozen numpy calls (the same rule, tested
-        alike). A counter is used one way or the other, not both."""
-        one = self._one
-        if one is None:
-            self._one = [remaining_total, 0, False]
-            return False
-        one[1] = 0 if remaining_total < one[0] else one[1] + 1   # decisions since a unit was done
-        one[0] = remaining_total
-        one[2] = one[2] or (one[1] > self.limit and remaining_total > 0)
-        return one[2]
-
     def keep(self, rows: np.ndarray) -> None:
         """Keep only the missions ``rows`` (in that order), as mission.rollout drops ended ones."""
         if self.last is not None:
             self.last, self.idle, self.handed = self.last[rows], self.idle[rows], self.handed[rows]
+
+
+class MissionStallCounter:
+    """:class:`StallCounter` for one mission, in Python ints: the companion's path, well under a
+    microsecond a decision instead of a dozen numpy calls (the same rule, tested alike)."""
+
+    def __init__(self, limit: int):
+        self.limit = _checked(limit)
+        self.last: int | None = None   # the remaining units seen at the previous decision
+        self.idle, self.handed = 0, False
+
+    def update(self, remaining_total: int) -> bool:
+        """Called once a decision with the board's remaining task units; True from the handover on."""
+        if self.last is not None:
+            self.idle = 0 if remaining_total < self.last else self.idle + 1
+        self.last = remaining_total
+        self.handed = self.handed or (self.idle > self.limit and remaining_total > 0)
+        return self.handed
 
 
 class GuardedPolicy:

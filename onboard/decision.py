@@ -12,7 +12,7 @@ import numpy as np
 from mission import Action, Scenario
 from mission.baselines import planner_actions
 from mission.encoder import column_scales, encode, obs_size
-from mission.loopguard import StallCounter
+from mission.loopguard import MissionStallCounter
 from wire.fleetnet import HOLD_ACTION, PARK_ACTION
 
 from .shield import Shield, Verdict
@@ -67,7 +67,7 @@ def planner_choice(s: Scenario, drone: int, state: WorldState) -> int:
 
 
 def decide(rt, shield: Shield, s: Scenario, drone: int, state: WorldState,
-           guard: StallCounter | None = None) -> Decision:
+           guard: MissionStallCounter | None = None) -> Decision:
     """``guard``: the mission's loop guard (mission.loopguard), told the board's remaining units at
     every decision on a fit state; once it has handed the mission over, the planner chooses (the
     shield still filters) and the network is not run."""
@@ -75,7 +75,7 @@ def decide(rt, shield: Shield, s: Scenario, drone: int, state: WorldState,
         return Decision(None, None, HOLD_ACTION, None, "hold")
     if guard is not None:
         left = sum(state.plain[1]) if state.plain is not None else int(state.remaining.sum())
-        handed = guard.update_one(left)
+        handed = guard.update(left)
     else:
         handed = False
     if handed:

@@ -34,7 +34,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mission import Action
-from mission.loopguard import StallCounter
+from mission.loopguard import MissionStallCounter
 from wire.fleetnet import ACTION_NAME, HOLD_ACTION, PARK_ACTION, RESERVE_NAME
 from wire.ids import CommandState, CopterMode
 
@@ -110,7 +110,7 @@ class Agent:
         # the loop guard the bundle was judged with: a mission that stops making progress is flown
         # by the planner from then on (mission.loopguard); a bundle without one flies the network alone
         limit = getattr(runtime, "stall_limit", None)  # a wrapped runtime (a test's) may have none
-        self.guard = None if limit is None else StallCounter(limit)
+        self.guard = None if limit is None else MissionStallCounter(limit)
 
     # ------------------------------------------------------------------ main loop
     @property

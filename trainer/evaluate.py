@@ -93,7 +93,8 @@ def evaluate(s: Scenario, qnet: StackedQNet, n: int = 200, baselines: dict | Non
     """The eval.json document: the greedy result as a fleet flies it (with the loop guard) at top
     level, the networks alone on the same missions beside it, then the baselines."""
     doc = evaluate_greedy(s, qnet, n)
-    alone = evaluate_greedy(s, qnet, n, guard=False)
+    # with no handover the guard changed no action, so the networks alone flew exactly these missions
+    alone = evaluate_greedy(s, qnet, n, guard=False) if doc["handovers"] else doc
     doc["networks_alone"] = {k: v for k, v in alone.items() if k != "handovers"}
     doc["baselines"] = baselines if baselines is not None else baseline_reports(s, n)
     doc["eval_seed"] = list(EVAL_SEED)

@@ -6,7 +6,7 @@ import pytest
 from mission import MissionEnv, presets, sample_missions
 from mission.baselines import planner_policy, run_missions
 from mission.grid import Action
-from mission.loopguard import GuardedPolicy, StallCounter, stall_limit
+from mission.loopguard import GuardedPolicy, MissionStallCounter, StallCounter, stall_limit
 
 
 def _hover(env: MissionEnv) -> np.ndarray:
@@ -65,12 +65,12 @@ def test_the_counter_resets_on_progress_and_ignores_a_finished_board():
 
 
 def test_the_one_mission_counter_of_a_companion_follows_the_same_rule():
-    """update_one (onboard, Python ints) hands over on exactly the decisions update (arrays) does."""
+    """MissionStallCounter (onboard, Python ints) hands over on exactly the decisions update (arrays) does."""
     rng = np.random.default_rng(5)
     for _ in range(200):
         limit = int(rng.integers(1, 6))
         steps = rng.choice([0, 0, 0, 1], size=int(rng.integers(1, 40)))   # mostly no unit done
         totals = np.maximum(int(rng.integers(0, 12)) - np.cumsum(steps), 0)
-        batched, one = StallCounter(limit), StallCounter(limit)
+        batched, one = StallCounter(limit), MissionStallCounter(limit)
         for total in totals:
-            assert one.update_one(int(total)) == bool(batched.update(np.array([total]))[0]), (limit, totals)
+            assert one.update(int(total)) == bool(batched.update(np.array([total]))[0]), (limit, totals)
