@@ -39,9 +39,14 @@ def expert_search_size(s: Scenario) -> int:
     return (2 ** s.n_tasks) ** (s.n_drones + 1)
 
 
+def expert_fits(s: Scenario) -> bool:
+    """Whether the optimum expert's exact search is small enough for ``s`` (the battery is checked apart)."""
+    return s.n_tasks <= 12 and expert_search_size(s) <= MAX_EXPERT_SEARCH
+
+
 def check_expert(s: Scenario) -> None:
     """Refuse a scenario the optimum expert cannot teach, naming what to use instead."""
-    if s.n_tasks > 12 or expert_search_size(s) > MAX_EXPERT_SEARCH:
+    if not expert_fits(s):
         raise InputError(
             f"the optimum expert re-solves every mid-mission state exactly and handles only small scenarios "
             f"((2^tasks)^(drones+1) <= {MAX_EXPERT_SEARCH:,}; {s.name} has {s.n_drones} drones and {s.n_tasks} tasks): "

@@ -23,7 +23,7 @@ from mission.errors import InputError
 
 AUGMENT = ("off", "tasks", "mirror", "both", "auto")
 METHODS = ("dqn", "dagger")
-EXPERTS = ("optimum", "rollout", "planner")
+EXPERTS = ("auto", "optimum", "rollout", "planner")
 TIES = ("expert", "learner")
 PRECISIONS = ("fp32", "bf16")
 
@@ -41,7 +41,9 @@ class Hyper:
                             "networks reach themselves; docs/trainer.md)")
     expert: str = _h("optimum", "dagger's teacher: optimum (the exact optimum re-solved from every state; small "
                                 "scenarios), rollout (multiagent rollout over the planner: any scenario, never worse "
-                                "than the planner, slower labels) or planner (any scenario, at best the planner's steps)")
+                                "than the planner, slower labels), planner (any scenario, at best the planner's steps) "
+                                "or auto (the optimum where it can teach the scenario, else rollout up to 10 drones, "
+                                "else the planner; the run prints and records the one it chose)")
     expert_decay: float = _h(20_000.0, "dagger: collected transitions over which the share of drone steps the expert "
                                        "flies falls linearly from 1 to 0 (the networks fly the rest)")
     ties: str = _h("expert", "dagger: which optimal joint action labels a state where several tie: expert (the expert's "
@@ -192,7 +194,7 @@ PROFILES["wide"] = dataclasses.replace(PROFILES["fast"], hidden=(128, 128), batc
 # 0.25 reached 100 % at 8.07 steps; lr halves every 150 000 transitions for the last fraction of a step;
 # 1000 validation missions: a snapshot whose greedy networks loop on one mission in a few thousand is not
 # handed out, and the pick among snapshots ~0.1 step apart is not left to the noise of 200 missions)
-PROFILES["imitate"] = dataclasses.replace(PROFILES["fast"], method="dagger", expert="optimum", replay_ratio=0.25,
+PROFILES["imitate"] = dataclasses.replace(PROFILES["fast"], method="dagger", expert="auto", replay_ratio=0.25,
                                           hidden=(128, 128), eps_start=0.05, eps_decay=0.0, eps_floor=0.05,
                                           buffer_size=200_000, augment="off", lr_half_life=150_000.0,
                                           eval_missions=1000, ties="learner", ema=0.999, greedy_envs=4,
@@ -240,8 +242,8 @@ def add_hyper_args(p: argparse.ArgumentParser) -> None:
     """One flag per field; the default is None so we can tell which ones the user set."""
     g = p.add_argument_group(f"hyperparameters (defaults: --profile {DEFAULT_PROFILE}; paper values in brackets)")
     g.add_argument("--profile", choices=sorted(PROFILES), default=None,
-                   help="the defaults of every hyperparameter below: 'imitate' (DAgger against the optimum re-solved "
-                        "from every state; small scenarios), 'fast' (DQN tuned here), 'wide' (fast with wider nets for "
+                   help="the defaults of every hyperparameter below: 'imitate' (DAgger against the strongest expert that fits "
+                        "the scenario, --expert auto), 'fast' (DQN tuned here), 'wide' (fast with wider nets for "
                         f"random task cells) or 'paper' (the paper's numbers, docs/trainer.md) (default: {DEFAULT_PROFILE})")
     fast, paper = PROFILES[DEFAULT_PROFILE], PROFILES["paper"]
     for f in dataclasses.fields(Hyper):

@@ -73,8 +73,32 @@ class RolloutExpert:
         return np.full(env.num_envs, -1, np.int64), self._act(env)
 
 
+#: the largest fleet ``--expert auto`` gives the rollout expert: a label costs ~10 K^2 planner steps, measured at
+#: 127 labelled states/s at 10 drones on 8x8 and 8/s at 26 drones (16 missions, one core; docs/trainer.md,
+#: "Which expert"), so beyond 10 drones a 10-minute run would see too few states; the planner teaches there
+ROLLOUT_MAX_DRONES = 10
+
+
+def choose_expert(s: Scenario) -> tuple[str, str]:
+    """``--expert auto``: (the expert, why). The optimum where it can teach ``s``, else rollout over the planner
+    up to ROLLOUT_MAX_DRONES drones, else the planner. A battery that binds on the optimum is refused
+    (InputError naming --profile fast), not passed on: the planner ignores the battery, so no expert here fits."""
+    from mission.expert import MAX_EXPERT_SEARCH, check_expert, expert_fits
+
+    if expert_fits(s):
+        check_expert(s)
+        return "optimum", "the exact optimum fits this scenario"
+    size = f"{s.n_drones} drones and {s.n_tasks} tasks are beyond the optimum's exact search " \
+           f"((2^tasks)^(drones+1) <= {MAX_EXPERT_SEARCH:,})"
+    if s.n_drones <= ROLLOUT_MAX_DRONES:
+        return "rollout", size
+    return "planner", f"{size}, and rollout's labels are too slow beyond {ROLLOUT_MAX_DRONES} drones"
+
+
 def make_expert(s: Scenario, name: str):
     """The named expert for ``s``; InputError (naming the alternative) where it cannot teach ``s``."""
+    if name == "auto":
+        name = choose_expert(s)[0]
     if name == "optimum":
         from mission.expert import OptimumExpert
 
@@ -83,7 +107,7 @@ def make_expert(s: Scenario, name: str):
         return PlannerExpert(s)
     if name == "rollout":
         return RolloutExpert(s)
-    raise InputError(f"unknown expert {name!r}; choose optimum, rollout or planner")
+    raise InputError(f"unknown expert {name!r}; choose auto, optimum, rollout or planner")
 
 
 class Demonstrations:

@@ -104,12 +104,31 @@ def _check_resume_hyper(saved: Hyper, given: dict) -> Hyper:
     return dataclasses.replace(saved, **changed)
 
 
-def check_method(scenario: Scenario, hyper: Hyper) -> None:
-    """Raise InputError (naming the alternative) where the method's expert cannot handle ``scenario``."""
-    if hyper.method == "dagger" and hyper.expert == "optimum":
+def check_method(scenario: Scenario, hyper: Hyper) -> Hyper:
+    """``hyper`` with ``--expert auto`` replaced by the expert it chooses for ``scenario`` (so config.json and a
+    resumed run name the teacher actually used); InputError (naming the alternative) where the expert cannot
+    handle ``scenario``."""
+    if hyper.method != "dagger":
+        return hyper
+    if hyper.expert == "auto":
+        from .imitate import choose_expert
+
+        return dataclasses.replace(hyper, expert=choose_expert(scenario)[0])
+    if hyper.expert == "optimum":
         from mission.expert import check_expert
 
         check_expert(scenario)
+    return hyper
+
+
+def describe_expert(scenario: Scenario, hyper: Hyper) -> str | None:
+    """One line saying which expert ``--expert auto`` chose for ``scenario`` and why (None for any other method)."""
+    if hyper.method != "dagger" or hyper.expert != "auto":
+        return None
+    from .imitate import choose_expert
+
+    name, why = choose_expert(scenario)
+    return f"expert: {name} (--expert auto: {why}; --expert names another)"
 
 
 def make_trainer(scenario: Scenario, hyper: Hyper):
@@ -133,7 +152,7 @@ def _open_run(run_dir: Path, scenario: Scenario | None, hyper: Hyper | None, bud
         raise ValueError("a new run needs a scenario and hyperparameters")
     if (run_dir / "checkpoints" / LATEST).exists():
         raise InputError(f"{run_dir} already holds a training run; use --resume to continue it or choose another --out")
-    check_method(scenario, hyper)  # an expert that cannot teach this scenario refuses before anything is written
+    hyper = check_method(scenario, hyper)  # an expert that cannot teach this scenario refuses before anything is written
     (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
     write_json(run_dir / "config.json", {"scenario": scenario.to_dict(), "hyper": hyper.to_dict(),
                                          "budget": dataclasses.asdict(budget),

@@ -63,8 +63,9 @@ def run(args) -> int:
           f"the planner needs {planner.mean_steps:.2f} steps")
 
     hyper = dataclasses.replace(profile_for("imitate", s), seed=args.seed, stop_success=1.0, stop_steps=_stop_steps(s, planner))
-    check_method(s, hyper)  # a scenario the optimum expert cannot teach: exit 2 naming the alternative, before training
-    print(f"\n[1/3] training -> {out / 'run'} (DAgger against the optimum, at most {args.time_budget:g} s; "
+    hyper = check_method(s, hyper)  # an expert that cannot teach the scenario: exit 2 naming the alternative, before training
+    teacher = {"optimum": "the optimum", "rollout": "rollout over the planner", "planner": "the planner"}[hyper.expert]
+    print(f"\n[1/3] training -> {out / 'run'} (DAgger against {teacher}, at most {args.time_budget:g} s; "
           f"it stops once the validation missions fly in {hyper.stop_steps:g} steps)")
     summary = train(out / "run", s, hyper, Budget(time_s=args.time_budget), progress=not args.no_progress)
     if summary.get("eval") is None:

@@ -66,7 +66,7 @@ def _check_run_dir(out: Path) -> None:
 
 def run(args) -> int:
     from trainer.hyper import given_hyper, hyper_from_args
-    from trainer.run import Budget, train
+    from trainer.run import Budget, describe_expert, train
 
     budget = Budget(time_s=args.time_budget, episodes=args.episodes, env_steps=args.steps) \
         if (args.time_budget, args.episodes, args.steps) != (None, None, None) else Budget(time_s=60.0)
@@ -89,8 +89,11 @@ def run(args) -> int:
             print(f"note: {scenario.name} has random task cells; on the paper's state the networks learn them slowly "
                   "(docs/trainer.md, Results). --set reach_features=true adds the encoder's reach segment.",
                   file=sys.stderr)
-        summary = train(args.out, scenario, hyper_from_args(args, scenario), budget, progress=not args.no_progress,
-                        tensorboard=args.tensorboard)
+        hyper = hyper_from_args(args, scenario)
+        chosen = describe_expert(scenario, hyper)
+        if chosen:
+            print(chosen, file=sys.stderr)
+        summary = train(args.out, scenario, hyper, budget, progress=not args.no_progress, tensorboard=args.tensorboard)
     from modn.calibration_args import keep_in_run
 
     keep_in_run(args.out, args)  # the run keeps its calibration file for its exports' manifests

@@ -108,7 +108,8 @@ def test_dagger_resume_is_exact(tmp_path):
 
 def test_an_expert_that_cannot_teach_the_scenario_refuses_before_writing(tmp_path):
     with pytest.raises(InputError, match="--expert planner"):
-        train(tmp_path / "r", presets.get("grid-8"), HYPER, Budget(env_steps=10), progress=False)
+        train(tmp_path / "r", presets.get("grid-8"), dataclasses.replace(HYPER, expert="optimum"), Budget(env_steps=10),
+              progress=False)
     assert not (tmp_path / "r").exists()
 
 
@@ -116,9 +117,42 @@ def test_modn_train_names_the_alternative_and_exits_2(tmp_path, capsys):
     from modn.cli import main
 
     with pytest.raises(SystemExit) as stop:
-        main(["train", "--scenario", "density-6", "--steps", "10", "--out", str(tmp_path / "r"), "--no-progress"])
+        main(["train", "--scenario", "density-6", "--expert", "optimum", "--steps", "10", "--out", str(tmp_path / "r"),
+              "--no-progress"])
     err = capsys.readouterr().err
     assert stop.value.code == 2 and "--expert planner" in err and "--profile fast" in err and not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("name, expert", [("tiny", "optimum"), ("paper-random", "optimum"), ("density-6", "rollout"),
+                                          ("density-10", "rollout"), ("grid-6", "planner")])
+def test_the_default_expert_is_the_strongest_that_fits_and_the_run_records_it(name, expert):
+    from trainer.imitate import choose_expert
+    from trainer.run import check_method, describe_expert
+
+    s = presets.get(name)
+    assert choose_expert(s)[0] == expert
+    assert check_method(s, HYPER).expert == expert  # what config.json records and a resume reuses
+    assert describe_expert(s, HYPER).startswith(f"expert: {expert} (--expert auto: ")
+    assert check_method(s, dataclasses.replace(HYPER, expert="planner")).expert == "planner"  # a named expert stays
+
+
+def test_the_default_command_trains_a_fleet_beyond_the_optimum_and_says_with_what(tmp_path, capsys):
+    import json
+
+    from modn.cli import main
+
+    main(["train", "--scenario", "density-6", "--steps", "64", "--out", str(tmp_path / "r"), "--no-progress",
+          "--eval-missions", "4", "--final-eval-missions", "4"])
+    err = capsys.readouterr().err
+    assert "expert: rollout (--expert auto: 6 drones and 6 tasks are beyond the optimum's exact search" in err
+    assert json.loads((tmp_path / "r" / "config.json").read_text())["hyper"]["expert"] == "rollout"
+
+
+def test_the_default_expert_refuses_a_battery_that_binds_and_names_dqn():
+    from trainer.imitate import choose_expert
+
+    with pytest.raises(InputError, match="battery binds.*--profile fast"):
+        choose_expert(presets.get("paper-random").replace(battery=40.0))
 
 
 def test_the_rollout_expert_teaches_a_fleet_too_large_for_the_optimum():
