@@ -49,8 +49,9 @@ class Hyper:
     ties: str = _h("expert", "dagger: which optimal joint action labels a state where several tie: expert (the expert's "
                              "fixed pick) or learner (the networks' own greedy joint action wherever the optimum "
                              "left fell by one after it; the expert's pick elsewhere; optimum expert only)")
-    expert_workers: int = _h(0, "dagger: processes that run the optimum expert's solves beside the gradient steps "
-                                "(0 = in the trainer's own process; the labels, and so the run, are the same)")
+    expert_workers: int = _h(0, "dagger: a second process for the expert beside the gradient steps: it runs the "
+                                "optimum's solves, or labels half the missions for rollout (0 = all in the trainer's "
+                                "own process; the labels, and so the run, are the same)")
     ema: float = _h(0.0, "dagger: the networks handed out (validated, exported) are a running average of the trained "
                          "ones, updated by this decay per gradient step (0 = off: the trained networks themselves)")
     greedy_envs: int = _h(0, "dagger: how many of the E missions are flown without exploration (the expert's share "

@@ -62,6 +62,7 @@ class RolloutExpert:
     than the planner on a deterministic world, ten finished missions per drone and state to pay."""
 
     name = "rollout"
+    splits = True  # with --expert-workers 1 a second process labels half the missions (trainer/expert_worker.py)
 
     def __init__(self, s: Scenario):
         self.solves = 0

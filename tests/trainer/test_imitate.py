@@ -79,6 +79,23 @@ def test_the_expert_process_changes_nothing_but_the_wall_time():
     b.labeller.close()
 
 
+@pytest.mark.parametrize("num_envs", [1, 5])
+def test_rollout_labels_split_with_a_second_process_change_nothing_but_the_wall_time(num_envs):
+    """The worker labels the second half of the missions, the trainer the first (an odd E, and E = 1
+    where the worker labels all): labels, networks and solve counts as if one process did it all."""
+    h = dataclasses.replace(HYPER, expert="rollout", num_envs=num_envs, greedy_envs=0, expert_decay=40.0)
+    s = presets.get("density-6")
+    a, b = (ImitationTrainer(s, dataclasses.replace(h, expert_workers=w)) for w in (0, 1))
+    assert a.labeller.proc is None and b.labeller.split
+    for _ in range(12):
+        a.step(), b.step()
+    np.testing.assert_array_equal(a.data.labels, b.data.labels)
+    for k, v in a.policy.state_dict().items():
+        torch.testing.assert_close(v, b.policy.state_dict()[k], rtol=0, atol=0)
+    assert a.labeller.solves == b.labeller.solves == 12 * num_envs
+    b.labeller.close()
+
+
 def test_demonstrations_ring_wraps_and_round_trips():
     d = Demonstrations(5, 2, 3)
     for i in range(7):
@@ -169,4 +186,4 @@ def test_the_rollout_expert_teaches_a_fleet_too_large_for_the_optimum():
     expected = rollout_policy(planner_policy)(tr.env)
     tr.step()
     np.testing.assert_array_equal(tr.data.labels[:4], expected)
-    assert tr.expert.solves == 4
+    assert tr.labeller.solves == 4
