@@ -31,3 +31,35 @@ def scenario_from_args(args: argparse.Namespace):
     from mission import calibration
 
     return calibration.apply(s, calibration.read(args.calibration))
+
+
+#: the note printed when a training command turns the reach segment on by itself
+REACH_DEFAULT_NOTE = ("note: {name} has random task cells, so the networks get the encoder's reach segment (the steps "
+                      "to the nearest open task after each action; docs/trainer.md, \"Reach by default\"); "
+                      "--set reach_features=false trains on the paper's state alone")
+
+
+def with_training_state(args: argparse.Namespace, s):
+    """What a training command trains on: ``s``, with the encoder's reach segment turned on where its task
+    cells are random and neither --set nor the scenario file says reach_features (on the paper's state alone
+    the networks do not learn random cells beyond 5x5: docs/trainer.md, "Reach by default"). Returns
+    (scenario, note or None)."""
+    if s.task_cells is not None or s.reach_features or _names_reach(args):
+        return s, None
+    return s.replace(reach_features=True), REACH_DEFAULT_NOTE.format(name=s.name)
+
+
+def _names_reach(args: argparse.Namespace) -> bool:
+    """Whether the user chose reach_features: a --set of it, or a key of the scenario file."""
+    if any(o.split("=", 1)[0].strip() == "reach_features" for o in args.overrides):
+        return True
+    from mission import presets
+
+    if args.scenario in presets.PRESETS or args.scenario.split("@")[0] in presets.PRESETS:
+        return False
+    import json
+
+    try:  # presets.get has read and checked the file already; its keys are all we need here
+        return "reach_features" in json.loads(open(args.scenario, encoding="utf-8").read())
+    except (OSError, ValueError):
+        return False

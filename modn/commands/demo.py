@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import sys
 import time
 from pathlib import Path
 
 from mission.errors import InputError
-from modn.scenario_args import add_scenario_args, scenario_from_args
+from modn.scenario_args import add_scenario_args, scenario_from_args, with_training_state
 
 
 def add_arguments(p) -> None:
@@ -51,7 +52,9 @@ def run(args) -> int:
     from ground.fly import fly_mission, format_report
     from modn.commands.train import format_eval
 
-    s = scenario_from_args(args)
+    s, note = with_training_state(args, scenario_from_args(args))
+    if note:
+        print(note, file=sys.stderr)
     if not args.time_budget > 0:
         raise InputError(f"--time-budget must be > 0, got {args.time_budget}")
     out = Path(args.out or f"runs/demo-{time.strftime('%Y%m%d-%H%M%S')}")

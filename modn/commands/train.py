@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from mission.errors import InputError
-from modn.scenario_args import add_scenario_args, scenario_from_args
+from modn.scenario_args import add_scenario_args, scenario_from_args, with_training_state
 
 
 def add_arguments(p) -> None:
@@ -85,10 +85,9 @@ def run(args) -> int:
         if scenario is None:
             args.scenario = "paper-fixed"
             scenario = scenario_from_args(args)
-        if scenario.task_cells is None and not scenario.reach_features:
-            print(f"note: {scenario.name} has random task cells; on the paper's state the networks learn them slowly "
-                  "(docs/trainer.md, Results). --set reach_features=true adds the encoder's reach segment.",
-                  file=sys.stderr)
+        scenario, note = with_training_state(args, scenario)
+        if note:
+            print(note, file=sys.stderr)
         hyper = hyper_from_args(args, scenario)
         chosen = describe_expert(scenario, hyper)
         if chosen:

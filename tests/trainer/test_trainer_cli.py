@@ -129,3 +129,31 @@ def test_the_default_widths_follow_the_scenario_and_a_given_width_wins():
     assert hyper_from_args(p.parse_args([]), random_cells).hidden == PROFILES["imitate"].hidden == (128, 128)
     assert hyper_from_args(p.parse_args(["--hidden", "32,32"]), fixed).hidden == (32, 32)
     assert hyper_from_args(p.parse_args(["--profile", "wide"]), fixed).hidden == PROFILES["wide"].hidden
+
+
+@pytest.mark.parametrize("given, reach", [([], True), (["--set", "reach_features=false"], False),
+                                          (["--set", "reach_features=true"], True)])
+def test_train_gives_random_task_cells_the_reach_segment_unless_told(tmp_path, capsys, given, reach):
+    """On the paper's state alone the networks do not learn random cells beyond 5x5, so modn train turns the
+    reach segment on for them and says so; a --set of reach_features is obeyed either way."""
+    run = tmp_path / "run"
+    assert main(["train", "--scenario", "paper-random", "--set", "grid_size=4", "--set", "n_drones=2",
+                 "--set", "n_tasks=2", *given, "--steps", "32", "--out", str(run), *FAST]) == 0
+    assert json.loads((run / "config.json").read_text())["scenario"]["reach_features"] is reach
+    assert ("reach_features=false trains on the paper's state" in capsys.readouterr().err) is (not given)
+
+
+@pytest.mark.parametrize("file_says, reach", [({}, True), ({"reach_features": False}, False)])
+def test_a_scenario_file_that_names_reach_features_is_obeyed(tmp_path, file_says, reach):
+    from types import SimpleNamespace
+
+    from mission import presets
+    from modn.scenario_args import with_training_state
+
+    path = tmp_path / "mine.json"
+    path.write_text(json.dumps({"name": "mine", "grid_size": 6, "n_drones": 3, "n_tasks": 4, **file_says}))
+    args = SimpleNamespace(scenario=str(path), overrides=[])
+    s, note = with_training_state(args, presets.get(str(path)))
+    assert s.reach_features is reach and (note is not None) is reach
+    fixed = SimpleNamespace(scenario="paper-fixed", overrides=[])
+    assert with_training_state(fixed, presets.get("paper-fixed")) == (presets.get("paper-fixed"), None)
