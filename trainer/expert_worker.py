@@ -8,13 +8,15 @@ without this process: only the wall time changes. On the 2-core base station the
 a step at E = 16 on paper-random) and the gradient steps (~19 ms) then run side by side.
 
 An expert whose labels dominate the step (rollout over the planner: ~125 ms a step at E = 16 with 10
-drones on 8x8, against a few ms of gradient steps) is split instead: the worker labels the second half
-of the missions while the trainer runs its gradient steps and labels the first half. Its labels are
-a function of each mission's own state too, so the split changes nothing but the wall time either.
+drones on 8x8) is split instead: the worker labels the last missions while the trainer runs its
+gradient steps and labels the first ones. How many each takes follows the measured times (the trainer
+keeps fewer rows, the longer its gradient steps take), so both finish together. Its labels are a
+function of each mission's own state too, so the split changes nothing but the wall time either.
 """
 from __future__ import annotations
 
 import multiprocessing as mp
+import time
 
 import numpy as np
 
@@ -31,14 +33,15 @@ def _serve(expert, conn) -> None:
         conn.send((left, first, expert.solves))
 
 
-def _serve_half(expert, s: Scenario, conn) -> None:
-    """Label the missions of each env state received (the second half of the trainer's missions)."""
+def _serve_rows(expert, s: Scenario, conn) -> None:
+    """Label the missions of each env state received (the trainer's last rows); report the seconds it took."""
     while True:
         state = conn.recv()
         if state is None:
             return
+        start = time.perf_counter()
         left, actions = expert.label(_env_of(s, state))
-        conn.send((left, actions, expert.solves))
+        conn.send((left, actions, expert.solves, time.perf_counter() - start))
 
 
 def _env_of(s: Scenario, state: dict) -> MissionEnv:
@@ -58,6 +61,9 @@ class ExpertLabeller:
     def __init__(self, s: Scenario, expert, workers: int):
         self.expert, self.proc, self.conn, self._sent = expert, None, None, None
         self.scenario, self.remote_solves = s, 0
+        self.kept: int | None = None  # split: the rows the trainer labels itself (the worker takes the rest)
+        self._cost = {"own": None, "worker": None}  # split: seconds a row, smoothed
+        self._submitted_at = 0.0
         #: the optimum's solves all go to the worker; a splitting expert's labels are shared with it
         self.split = bool(workers) and getattr(expert, "splits", False)
         if workers and (isinstance(expert, OptimumExpert) or self.split):
@@ -65,7 +71,7 @@ class ExpertLabeller:
             # trains at import time; the child touches only numpy and mission/, never torch
             ctx = mp.get_context("fork")
             self.conn, child = ctx.Pipe()
-            serve, args = (_serve_half, (expert, s, child)) if self.split else (_serve, (expert, child))
+            serve, args = (_serve_rows, (expert, s, child)) if self.split else (_serve, (expert, child))
             self.proc = ctx.Process(target=serve, args=args, daemon=True)
             self.proc.start()
             child.close()
@@ -80,7 +86,10 @@ class ExpertLabeller:
         if self.proc is None:
             return
         if self.split:
-            self.conn.send(_rows(env.get_state(), slice(env.num_envs // 2, None)))
+            if self.kept is None:
+                self.kept = env.num_envs // 2
+            self.conn.send(_rows(env.get_state(), slice(self.kept, None)))
+            self._submitted_at = time.perf_counter()
         else:
             self.conn.send((env.cell.copy(), np.asarray(env.pos).copy(), env.task_xy.copy(), env.remaining.copy()))
         self._sent = True
@@ -91,16 +100,35 @@ class ExpertLabeller:
         if not self._sent:
             self.submit(env)
         if self.split:
-            half = env.num_envs // 2
-            mine = self.expert.label(_env_of(self.scenario, _rows(env.get_state(), slice(None, half)))) if half else None
-            left, actions, self.remote_solves = self.conn.recv()
-            self._sent = False
-            if mine is None:
-                return left, actions
-            return np.concatenate([mine[0], left]), np.concatenate([mine[1], actions])
+            return self._label_split(env)
         left, first, self.remote_solves = self.conn.recv()
         self._sent = False
         return left, self.expert.actions_to(env, first)
+
+    def _label_split(self, env: MissionEnv) -> tuple[np.ndarray, np.ndarray]:
+        kept, start = self.kept, time.perf_counter()
+        busy = start - self._submitted_at  # the trainer's own work since submit (its gradient steps)
+        mine = self.expert.label(_env_of(self.scenario, _rows(env.get_state(), slice(None, kept)))) if kept else None
+        own = time.perf_counter() - start
+        left, actions, self.remote_solves, worker = self.conn.recv()
+        self._sent = False
+        self._rebalance(env.num_envs, kept, own, worker, busy)
+        if mine is None:
+            return left, actions
+        return np.concatenate([mine[0], left]), np.concatenate([mine[1], actions])
+
+    def _rebalance(self, n: int, kept: int, own: float, worker: float, busy: float) -> None:
+        """Choose the next split so that the trainer (busy + its rows) and the worker (its rows) take as
+        long: worker rows w with w * c_worker = busy + (n - w) * c_own, the worker keeping at least one."""
+        def smooth(name: str, value: float) -> float:
+            old = self._cost[name]
+            self._cost[name] = value if old is None else 0.8 * old + 0.2 * value
+            return self._cost[name]
+
+        c_worker = smooth("worker", worker / (n - kept))
+        c_own = smooth("own", own / kept) if kept else (self._cost["own"] or c_worker)
+        w = (busy + n * c_own) / (c_worker + c_own) if c_worker + c_own > 0 else n / 2
+        self.kept = int(min(n - 1, max(0, round(n - w))))
 
     def close(self) -> None:
         if self.proc is not None:

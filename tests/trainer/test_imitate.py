@@ -81,19 +81,40 @@ def test_the_expert_process_changes_nothing_but_the_wall_time():
 
 @pytest.mark.parametrize("num_envs", [1, 5])
 def test_rollout_labels_split_with_a_second_process_change_nothing_but_the_wall_time(num_envs):
-    """The worker labels the second half of the missions, the trainer the first (an odd E, and E = 1
-    where the worker labels all): labels, networks and solve counts as if one process did it all."""
+    """The worker labels the last missions, the trainer the first ones, split anywhere (every split of
+    an odd E, and E = 1 where the worker labels all): labels, networks and solve counts as if one
+    process did it all."""
     h = dataclasses.replace(HYPER, expert="rollout", num_envs=num_envs, greedy_envs=0, expert_decay=40.0)
     s = presets.get("density-6")
     a, b = (ImitationTrainer(s, dataclasses.replace(h, expert_workers=w)) for w in (0, 1))
     assert a.labeller.proc is None and b.labeller.split
-    for _ in range(12):
+    for i in range(12):
+        b.labeller.kept = i % num_envs  # whatever the timing-driven split would pick
         a.step(), b.step()
     np.testing.assert_array_equal(a.data.labels, b.data.labels)
     for k, v in a.policy.state_dict().items():
         torch.testing.assert_close(v, b.policy.state_dict()[k], rtol=0, atol=0)
     assert a.labeller.solves == b.labeller.solves == 12 * num_envs
     b.labeller.close()
+
+
+def test_the_split_follows_the_measured_times():
+    """Rows cost 10 ms on both sides and the trainer was busy 40 ms with gradient steps: of 16 rows the
+    worker takes 10 so both finish together; a trainer with no other work keeps half; the worker
+    always keeps at least one row."""
+    from trainer.expert_worker import ExpertLabeller
+
+    lab = ExpertLabeller(TINY, None, 0)
+    lab._rebalance(16, 8, own=0.08, worker=0.08, busy=0.04)
+    assert lab.kept == 6
+    lab = ExpertLabeller(TINY, None, 0)
+    lab._rebalance(16, 8, own=0.08, worker=0.08, busy=0.0)
+    assert lab.kept == 8
+    lab._rebalance(16, 8, own=0.0, worker=10.0, busy=0.0)
+    assert 0 <= lab.kept <= 15
+    lab = ExpertLabeller(TINY, None, 0)
+    lab._rebalance(16, 0, own=0.0, worker=0.16, busy=5.0)
+    assert lab.kept == 0
 
 
 def test_demonstrations_ring_wraps_and_round_trips():
