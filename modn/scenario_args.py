@@ -55,11 +55,12 @@ def _names_reach(args: argparse.Namespace) -> bool:
         return True
     from mission import presets
 
-    if args.scenario in presets.PRESETS or args.scenario.split("@")[0] in presets.PRESETS:
+    name = args.scenario.removesuffix(presets.AUTHORS_SUFFIX)  # as presets.get reads it
+    if name in presets.PRESETS:
         return False
     import json
 
     try:  # presets.get has read and checked the file already; its keys are all we need here
-        return "reach_features" in json.loads(open(args.scenario, encoding="utf-8").read())
+        return "reach_features" in json.loads(open(name, encoding="utf-8").read())
     except (OSError, ValueError):
         return False

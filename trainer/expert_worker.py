@@ -16,6 +16,7 @@ function of each mission's own state too, so the split changes nothing but the w
 from __future__ import annotations
 
 import multiprocessing as mp
+import signal
 import time
 
 import numpy as np
@@ -24,9 +25,20 @@ from mission import MissionEnv, Scenario
 from mission.expert import OptimumExpert
 
 
+def _quiet_child() -> None:
+    """A Ctrl-C reaches the whole process group: the trainer turns it into a checkpoint and then closes
+    this process itself, so the worker ignores SIGINT (not SIGTERM: close() and multiprocessing's exit
+    handler end a worker that does not answer with it)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _serve(expert, conn) -> None:
+    _quiet_child()
     while True:
-        msg = conn.recv()
+        try:
+            msg = conn.recv()
+        except EOFError:  # the trainer is gone
+            return
         if msg is None:
             return
         left, first = expert.solve_many(*msg)
@@ -35,8 +47,12 @@ def _serve(expert, conn) -> None:
 
 def _serve_rows(expert, s: Scenario, conn) -> None:
     """Label the missions of each env state received (the trainer's last rows); report the seconds it took."""
+    _quiet_child()
     while True:
-        state = conn.recv()
+        try:
+            state = conn.recv()
+        except EOFError:  # the trainer is gone
+            return
         if state is None:
             return
         start = time.perf_counter()
@@ -88,10 +104,10 @@ class ExpertLabeller:
         if self.split:
             if self.kept is None:
                 self.kept = env.num_envs // 2
-            self.conn.send(_rows(env.get_state(), slice(self.kept, None)))
+            self._send(_rows(env.get_state(), slice(self.kept, None)))
             self._submitted_at = time.perf_counter()
         else:
-            self.conn.send((env.cell.copy(), np.asarray(env.pos).copy(), env.task_xy.copy(), env.remaining.copy()))
+            self._send((env.cell.copy(), np.asarray(env.pos).copy(), env.task_xy.copy(), env.remaining.copy()))
         self._sent = True
 
     def label(self, env: MissionEnv) -> tuple[np.ndarray, np.ndarray]:
@@ -101,16 +117,33 @@ class ExpertLabeller:
             self.submit(env)
         if self.split:
             return self._label_split(env)
-        left, first, self.remote_solves = self.conn.recv()
+        left, first, self.remote_solves = self._receive()
         self._sent = False
         return left, self.expert.actions_to(env, first)
+
+    def _send(self, msg) -> None:
+        try:
+            self.conn.send(msg)
+        except OSError:  # BrokenPipeError: the worker is gone
+            self._lost()
+
+    def _receive(self):
+        try:
+            return self.conn.recv()
+        except (EOFError, OSError):
+            self._lost()
+
+    def _lost(self):
+        self.proc.join(timeout=1)
+        raise RuntimeError(f"the expert's second process ended (exit code {self.proc.exitcode}) before it "
+                           "answered; --expert-workers 0 labels in the trainer's own process") from None
 
     def _label_split(self, env: MissionEnv) -> tuple[np.ndarray, np.ndarray]:
         kept, start = self.kept, time.perf_counter()
         busy = start - self._submitted_at  # the trainer's own work since submit (its gradient steps)
         mine = self.expert.label(_env_of(self.scenario, _rows(env.get_state(), slice(None, kept)))) if kept else None
         own = time.perf_counter() - start
-        left, actions, self.remote_solves, worker = self.conn.recv()
+        left, actions, self.remote_solves, worker = self._receive()
         self._sent = False
         self._rebalance(env.num_envs, kept, own, worker, busy)
         if mine is None:

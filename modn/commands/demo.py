@@ -53,13 +53,13 @@ def run(args) -> int:
     from modn.commands.train import format_eval
 
     s, note = with_training_state(args, scenario_from_args(args))
-    if note:
-        print(note, file=sys.stderr)
     if not args.time_budget > 0:
         raise InputError(f"--time-budget must be > 0, got {args.time_budget}")
     out = Path(args.out or f"runs/demo-{time.strftime('%Y%m%d-%H%M%S')}")
     if out.exists():
         raise InputError(f"{out} already exists; choose another --out")
+    if note:
+        print(note, file=sys.stderr)
     planner = baseline(s, "planner", missions=200, seed=10_000)
     print(f"scenario {s.name}: {s.grid_size}x{s.grid_size} grid, {s.n_drones} drones, {s.n_tasks} tasks, "
           f"battery {s.battery:g} units = {s.battery_wh:.1f} Wh, one step = {s.step_seconds:.2f} s; "

@@ -79,6 +79,8 @@ def run(args) -> int:
     if args.resume:
         if args.profile is not None:
             raise InputError("--profile cannot change on --resume (the run keeps its hyperparameters)")
+        if scenario is not None:  # the same flags as the new run: the same state, reach segment included
+            scenario = with_training_state(args, scenario)[0]
         summary = train(args.out, scenario, None, budget, resume=True, given_hyper=given_hyper(args),
                         progress=not args.no_progress, tensorboard=args.tensorboard)
     else:

@@ -98,6 +98,16 @@ def test_rollout_labels_split_with_a_second_process_change_nothing_but_the_wall_
     b.labeller.close()
 
 
+def test_a_dead_expert_process_is_a_clear_error_not_a_hang():
+    tr = ImitationTrainer(presets.get("density-6"), dataclasses.replace(HYPER, expert="rollout"))
+    tr.labeller.proc.kill()
+    tr.labeller.proc.join(timeout=5)
+    with pytest.raises(RuntimeError, match="second process ended.*--expert-workers 0"):
+        for _ in range(3):  # the first send may still reach the pipe's buffer
+            tr.step()
+    tr.labeller.close()
+
+
 def test_the_split_follows_the_measured_times():
     """Rows cost 10 ms on both sides and the trainer was busy 40 ms with gradient steps: of 16 rows the
     worker takes 10 so both finish together; a trainer with no other work keeps half; the worker

@@ -157,3 +157,26 @@ def test_a_scenario_file_that_names_reach_features_is_obeyed(tmp_path, file_says
     assert s.reach_features is reach and (note is not None) is reach
     fixed = SimpleNamespace(scenario="paper-fixed", overrides=[])
     assert with_training_state(fixed, presets.get("paper-fixed")) == (presets.get("paper-fixed"), None)
+
+
+def test_a_random_cell_run_resumes_with_the_command_that_started_it(tmp_path):
+    """The reach segment the default gave the new run is given again on --resume with the same flags."""
+    run = tmp_path / "run"
+    cmd = ["train", "--scenario", "paper-random", "--set", "grid_size=4", "--set", "n_drones=2", "--set", "n_tasks=2",
+           "--out", str(run), *FAST]
+    assert main([*cmd, "--steps", "32"]) == 0
+    assert main([*cmd, "--steps", "64", "--resume"]) == 0
+    assert json.loads((run / "config.json").read_text())["scenario"]["reach_features"] is True
+
+
+def test_an_authors_code_scenario_file_keeps_its_reach_choice(tmp_path):
+    from types import SimpleNamespace
+
+    from mission import presets
+    from modn.scenario_args import with_training_state
+
+    path = tmp_path / "mine.json"
+    path.write_text(json.dumps({"name": "mine", "grid_size": 5, "n_drones": 2, "n_tasks": 2, "reach_features": False}))
+    name = f"{path}{presets.AUTHORS_SUFFIX}"
+    s, note = with_training_state(SimpleNamespace(scenario=name, overrides=[]), presets.get(name))
+    assert s.reach_features is False and note is None
