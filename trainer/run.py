@@ -147,7 +147,12 @@ def _open_run(run_dir: Path, scenario: Scenario | None, hyper: Hyper | None, bud
         ckpt = load_checkpoint(run_dir, scenario=scenario, with_train_state=True)
         if ckpt.train_state is None:
             raise InputError(f"{ckpt.path} holds no training state; it cannot be resumed")
-        return ckpt.scenario, _check_resume_hyper(Hyper.from_dict(ckpt.hyper), given_hyper or {}), ckpt
+        saved, given = Hyper.from_dict(ckpt.hyper), dict(given_hyper or {})
+        if given.get("expert") == "auto" and saved.method == "dagger":  # auto names the expert it chose then
+            from .imitate import choose_expert
+
+            given["expert"] = choose_expert(ckpt.scenario)[0]
+        return ckpt.scenario, _check_resume_hyper(saved, given), ckpt
     if scenario is None or hyper is None:
         raise ValueError("a new run needs a scenario and hyperparameters")
     if (run_dir / "checkpoints" / LATEST).exists():

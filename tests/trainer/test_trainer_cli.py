@@ -166,7 +166,11 @@ def test_a_random_cell_run_resumes_with_the_command_that_started_it(tmp_path):
            "--out", str(run), *FAST]
     assert main([*cmd, "--steps", "32"]) == 0
     assert main([*cmd, "--steps", "64", "--resume"]) == 0
+    assert main([*cmd, "--steps", "96", "--resume", "--expert", "auto"]) == 0  # auto names the expert it chose
     assert json.loads((run / "config.json").read_text())["scenario"]["reach_features"] is True
+    with pytest.raises(SystemExit) as stop:
+        main([*cmd, "--steps", "128", "--resume", "--expert", "planner"])
+    assert stop.value.code == 2
 
 
 def test_an_authors_code_scenario_file_keeps_its_reach_choice(tmp_path):
