@@ -100,6 +100,13 @@ class MissionEnv:
             setattr(self, name, new.astype(cur.dtype, copy=True))
         self._rng.bit_generator.state = state["rng"]
 
+    @classmethod
+    def from_state(cls, scenario: Scenario, state: dict) -> "MissionEnv":
+        """A frozen-slot env (no autoreset) holding exactly the missions of ``state``, where they are."""
+        env = cls(scenario, num_envs=len(state["cell"]), autoreset=False)
+        env.set_state(state)
+        return env
+
     # ------------------------------------------------------------------ reset
     def reset(self, seed: int | None = None, missions: Missions | None = None):
         """Start E missions: drawn from ``seed`` or given as ``missions`` (len E)."""
@@ -222,3 +229,8 @@ class MissionEnv:
                 self.active[slots] = False
         info["active"] = self.active.copy()
         return obs, reward, terminated, truncated, info
+
+
+def state_rows(state: dict, rows) -> dict:
+    """The missions ``rows`` (indices or a slice) of a :meth:`MissionEnv.get_state` dict; the RNG's state as is."""
+    return {k: (v if k == "rng" else v[rows]) for k, v in state.items()}

@@ -7,7 +7,7 @@ from typing import Callable
 
 import numpy as np
 
-from .env import MissionEnv
+from .env import MissionEnv, state_rows
 from .missions import Missions
 from .scenario import Scenario
 
@@ -52,18 +52,14 @@ def _still_flying(env: MissionEnv, rows: np.ndarray) -> tuple[MissionEnv, np.nda
     """A smaller env holding only the active missions of ``env``, exactly where they are; the
     missions' rows, and the slots of ``env`` it kept."""
     keep = np.flatnonzero(env.active)
-    state = env.get_state()
-    smaller = MissionEnv(env.scenario, num_envs=len(keep), autoreset=False)
-    smaller.set_state({k: (v if k == "rng" else v[keep]) for k, v in state.items()})
-    return smaller, rows[keep], keep
+    return MissionEnv.from_state(env.scenario, state_rows(env.get_state(), keep)), rows[keep], keep
 
 
 def _repeat_env(env: MissionEnv, copies: int) -> MissionEnv:
     """A frozen-slot env holding ``copies`` copies of every mission of ``env`` (mission-major)."""
-    out = MissionEnv(env.scenario, num_envs=env.num_envs * copies, autoreset=False)
     st = env.get_state()
-    out.set_state({k: (v if k == "rng" else np.repeat(v, copies, axis=0)) for k, v in st.items()})
-    return out
+    return MissionEnv.from_state(env.scenario, {k: (v if k == "rng" else np.repeat(v, copies, axis=0))
+                                                for k, v in st.items()})
 
 
 def _finish_cost(env: MissionEnv, first: np.ndarray, base: Policy) -> np.ndarray:

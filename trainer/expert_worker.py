@@ -22,6 +22,7 @@ import time
 import numpy as np
 
 from mission import MissionEnv, Scenario
+from mission.env import state_rows
 from mission.expert import OptimumExpert
 
 
@@ -32,7 +33,8 @@ def _quiet_child() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _serve(expert, conn) -> None:
+def _serve(conn, answer) -> None:
+    """Answer every message from the trainer until it sends None or is gone."""
     _quiet_child()
     while True:
         try:
@@ -41,34 +43,21 @@ def _serve(expert, conn) -> None:
             return
         if msg is None:
             return
-        left, first = expert.solve_many(*msg)
-        conn.send((left, first, expert.solves))
+        conn.send(answer(msg))
 
 
-def _serve_rows(expert, s: Scenario, conn) -> None:
-    """Label the missions of each env state received (the trainer's last rows); report the seconds it took."""
-    _quiet_child()
-    while True:
-        try:
-            state = conn.recv()
-        except EOFError:  # the trainer is gone
-            return
-        if state is None:
-            return
+def _solve(expert):
+    """The optimum's answer to (cells, positions, tasks, remaining): (left, first joint actions, solves)."""
+    return lambda msg: (*expert.solve_many(*msg), expert.solves)
+
+
+def _label_rows(expert, s: Scenario):
+    """The answer to an env state (the trainer's last rows): (left, actions, solves, seconds it took)."""
+    def answer(state):
         start = time.perf_counter()
-        left, actions = expert.label(_env_of(s, state))
-        conn.send((left, actions, expert.solves, time.perf_counter() - start))
-
-
-def _env_of(s: Scenario, state: dict) -> MissionEnv:
-    """An env holding exactly the missions of ``state`` (MissionEnv.get_state of some rows)."""
-    env = MissionEnv(s, num_envs=len(state["cell"]), autoreset=False)
-    env.set_state(state)
-    return env
-
-
-def _rows(state: dict, rows: slice) -> dict:
-    return {k: (v if k == "rng" else v[rows]) for k, v in state.items()}
+        left, actions = expert.label(MissionEnv.from_state(s, state))
+        return left, actions, expert.solves, time.perf_counter() - start
+    return answer
 
 
 class ExpertLabeller:
@@ -79,7 +68,7 @@ class ExpertLabeller:
         self.scenario, self.remote_solves = s, 0
         self.kept: int | None = None  # split: the rows the trainer labels itself (the worker takes the rest)
         self._cost = {"own": None, "worker": None}  # split: seconds a row, smoothed
-        self._submitted_at = 0.0
+        self._submitted_at, self._state = 0.0, None
         #: the optimum's solves all go to the worker; a splitting expert's labels are shared with it
         self.split = bool(workers) and getattr(expert, "splits", False)
         if workers and (isinstance(expert, OptimumExpert) or self.split):
@@ -87,8 +76,8 @@ class ExpertLabeller:
             # trains at import time; the child touches only numpy and mission/, never torch
             ctx = mp.get_context("fork")
             self.conn, child = ctx.Pipe()
-            serve, args = (_serve_rows, (expert, s, child)) if self.split else (_serve, (expert, child))
-            self.proc = ctx.Process(target=serve, args=args, daemon=True)
+            answer = _label_rows(expert, s) if self.split else _solve(expert)
+            self.proc = ctx.Process(target=_serve, args=(child, answer), daemon=True)
             self.proc.start()
             child.close()
 
@@ -104,7 +93,8 @@ class ExpertLabeller:
         if self.split:
             if self.kept is None:
                 self.kept = env.num_envs // 2
-            self._send(_rows(env.get_state(), slice(self.kept, None)))
+            self._state = env.get_state()  # label() takes the trainer's rows from the same copy
+            self._send(state_rows(self._state, slice(self.kept, None)))
             self._submitted_at = time.perf_counter()
         else:
             self._send((env.cell.copy(), np.asarray(env.pos).copy(), env.task_xy.copy(), env.remaining.copy()))
@@ -141,7 +131,8 @@ class ExpertLabeller:
     def _label_split(self, env: MissionEnv) -> tuple[np.ndarray, np.ndarray]:
         kept, start = self.kept, time.perf_counter()
         busy = start - self._submitted_at  # the trainer's own work since submit (its gradient steps)
-        mine = self.expert.label(_env_of(self.scenario, _rows(env.get_state(), slice(None, kept)))) if kept else None
+        own_rows = state_rows(self._state, slice(None, kept))
+        mine = self.expert.label(MissionEnv.from_state(self.scenario, own_rows)) if kept else None
         own = time.perf_counter() - start
         left, actions, self.remote_solves, worker = self._receive()
         self._sent = False
