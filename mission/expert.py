@@ -44,8 +44,10 @@ def expert_fits(s: Scenario) -> bool:
     return s.n_tasks <= 12 and expert_search_size(s) <= MAX_EXPERT_SEARCH
 
 
+@lru_cache(maxsize=16)  # one run asks up to three times (the printed choice, the run's check, the expert itself)
 def check_expert(s: Scenario) -> None:
-    """Refuse a scenario the optimum expert cannot teach, naming what to use instead."""
+    """Refuse a scenario the optimum expert cannot teach, naming what to use instead (a refusal raises,
+    so only scenarios it can teach are remembered)."""
     if not expert_fits(s):
         raise InputError(
             f"the optimum expert re-solves every mid-mission state exactly and handles only small scenarios "
